@@ -1,6 +1,7 @@
-"""Predict latency with many transitions folded into the belief against one: the online belief costs O(1) per step.
+"""Predict latency with many transitions folded into the belief against one: the online belief costs O(1) per step;
+and the latency of one predict call for a batch of envs against one env.
 
-    python benchmarks/predict_latency.py [--transitions 10000] [--repeats 2000]
+    python benchmarks/predict_latency.py [--transitions 10000] [--batch-envs 16] [--repeats 2000]
 
 The belief is never frozen here (``online_belief_limit=None``), so every step really adds a transition.
 """
@@ -41,6 +42,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--transitions", type=int, default=10_000)
     parser.add_argument("--repeats", type=int, default=2000)
+    parser.add_argument("--batch-envs", type=int, default=16, help="envs in one predict call, against one env")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     th.set_num_threads(args.threads)
@@ -57,6 +59,18 @@ def main() -> None:
     print(
         f"predict latency (1 env, {args.threads} thread): 1 transition {t_one:.3f} ms, "
         f"{args.transitions} transitions {t_many:.3f} ms, ratio {t_many / t_one:.3f}"
+    )
+
+    n = args.batch_envs
+    batch_obs = {k: np.repeat(v, n, axis=0) for k, v in obs.items()}
+    batch_state = tuple(np.repeat(x, n, axis=0) for x in one)
+    rows = []
+    for _ in range(3):
+        rows.append((latency_ms(model, obs, one, args.repeats), latency_ms(model, batch_obs, batch_state, args.repeats)))
+    t_single, t_batch = np.median(np.array(rows), axis=0)
+    print(
+        f"predict latency ({args.threads} thread): 1 env {t_single:.3f} ms, {n} envs in one call {t_batch:.3f} ms, "
+        f"ratio {t_batch / t_single:.3f}"
     )
 
 

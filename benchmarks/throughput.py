@@ -20,22 +20,51 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_elue import ELUE, make_meta_vec_env
 
-ENV_ID = "sb3_elue/ML1-reach-v3"
+# "cpu" (process CPU time) is immune to other jobs on a shared machine, but only meaningful with --threads 1.
+CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
+ENV_ID = "sb3_elue/ML1-reach-v3"  # its factory takes the paper's 20 train tasks
+NET_ARCH = [256, 256]
 
 
 def state_only_env() -> gym.Env:
     return FlattenObservation(FilterObservation(gym.make(ENV_ID, seed=0), ["observation"]))
 
 
-def updates_per_second(model, batch_size: int, steps: int, repeats: int) -> float:
+def collected_models(batch_size: int, collect: int, device: str) -> tuple[SAC, ELUE]:
+    """SAC and ELUE with widths [256, 256], each after ``collect`` random steps of ML1-reach-v3 (no update yet)."""
+    sac = SAC(
+        "MlpPolicy",
+        DummyVecEnv([state_only_env]),
+        batch_size=batch_size,
+        learning_starts=collect,
+        policy_kwargs=dict(net_arch=NET_ARCH),
+        device=device,
+        seed=0,
+    )
+    elue = ELUE(
+        "BeliefPolicy",
+        make_meta_vec_env(ENV_ID, seed=0),
+        batch_size=batch_size,
+        learning_starts=collect,
+        initial_embedding_steps=10,
+        policy_kwargs=dict(net_arch=NET_ARCH),
+        device=device,
+        seed=0,
+    )
+    for model in (sac, elue):
+        model.learn(collect)  # random actions only: learning_starts == collect
+    return sac, elue
+
+
+def updates_per_second(model, batch_size: int, steps: int, repeats: int, clock=time.perf_counter) -> float:
     model.train(gradient_steps=10, batch_size=batch_size)  # warm-up (and ELUE's initial embedding steps)
     rates = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         model.train(gradient_steps=steps, batch_size=batch_size)
         if model.device.type == "cuda":
             th.cuda.synchronize()
-        rates.append(steps / (time.perf_counter() - start))
+        rates.append(steps / (clock() - start))
     return float(np.median(rates))
 
 
@@ -47,51 +76,36 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per algorithm (median reported)")
     parser.add_argument("--collect", type=int, default=6000, help="random environment steps collected first (about 20 trials)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or process CPU time")
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
     if args.threads:
         th.set_num_threads(args.threads)
+    if args.clock == "cpu" and th.get_num_threads() != 1:
+        parser.error("--clock cpu needs --threads 1 (CPU time adds up over threads)")
+    clock = CLOCKS[args.clock]
 
-    arch = [256, 256]
     results = []
     for batch_size in args.batch_sizes:
-        sac = SAC(
-            "MlpPolicy",
-            DummyVecEnv([state_only_env]),
-            batch_size=batch_size,
-            learning_starts=args.collect,
-            policy_kwargs=dict(net_arch=arch),
-            device=args.device,
-            seed=0,
-        )
-        elue = ELUE(
-            "BeliefPolicy",
-            make_meta_vec_env(ENV_ID, seed=0),
-            batch_size=batch_size,
-            learning_starts=args.collect,
-            initial_embedding_steps=10,
-            policy_kwargs=dict(net_arch=arch),
-            device=args.device,
-            seed=0,
-        )
-        for model in (sac, elue):
-            model.learn(args.collect)  # random actions only: learning_starts == collect
+        sac, elue = collected_models(batch_size, args.collect, args.device)
         # Interleave the two so that load on the machine hits both alike.
         sac_rates, elue_rates = [], []
         for _ in range(args.repeats):
-            sac_rates.append(updates_per_second(sac, batch_size, args.steps, 1))
-            elue_rates.append(updates_per_second(elue, batch_size, args.steps, 1))
+            sac_rates.append(updates_per_second(sac, batch_size, args.steps, 1, clock))
+            elue_rates.append(updates_per_second(elue, batch_size, args.steps, 1, clock))
         row = {
             "device": str(elue.device),
             "batch_size": batch_size,
-            "net_arch": arch,
+            "net_arch": NET_ARCH,
+            "threads": th.get_num_threads(),
+            "clock": args.clock,
             "sac_updates_per_s": float(np.median(sac_rates)),
             "elue_updates_per_s": float(np.median(elue_rates)),
         }
         row["ratio"] = row["elue_updates_per_s"] / row["sac_updates_per_s"]
         results.append(row)
         print(
-            f"device={row['device']} batch={batch_size} net_arch={arch}: SAC {row['sac_updates_per_s']:.1f} upd/s, "
+            f"device={row['device']} batch={batch_size} net_arch={NET_ARCH}: SAC {row['sac_updates_per_s']:.1f} upd/s, "
             f"ELUE {row['elue_updates_per_s']:.1f} upd/s, ratio ELUE/SAC {row['ratio']:.2f}",
             flush=True,
         )

@@ -191,3 +191,10 @@ def test_the_callers_policy_kwargs_are_not_modified():
     policy_kwargs = dict(TINY["policy_kwargs"])
     tiny_model(policy_kwargs=policy_kwargs)
     assert policy_kwargs == TINY["policy_kwargs"]
+
+
+def test_device_auto_picks_cuda_where_there_is_one():
+    model = tiny_model(device="auto")
+    expected = "cuda" if th.cuda.is_available() else "cpu"
+    assert model.device.type == expected
+    assert {p.device.type for p in model.policy.parameters()} == {expected}

@@ -44,6 +44,42 @@ def squashed_gaussian_sample(mean: th.Tensor, log_std: th.Tensor, sample: bool) 
     return squashed, log_prob - th.log(1.0 - squashed**2 + 1e-6).sum(dim=-1, keepdim=True)
 
 
+class EnsembleLinear(nn.Module):
+    """
+    ``n`` independent linear layers in one batched matmul: [n, B, in] -> [n, B, out]; a [B, in] input is shared by
+    all members. Initialised like ``nn.Linear`` (uniform in +-1/sqrt(in) for weights and biases).
+
+    :param n: number of members
+    :param in_features: input size
+    :param out_features: output size
+    """
+
+    def __init__(self, n: int, in_features: int, out_features: int):
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_features)
+        self.weight = nn.Parameter(th.empty(n, in_features, out_features).uniform_(-bound, bound))
+        self.bias = nn.Parameter(th.empty(n, 1, out_features).uniform_(-bound, bound))
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        if x.dim() == 2:
+            return th.matmul(x, self.weight) + self.bias
+        return th.baddbmm(self.bias, x, self.weight)
+
+
+def ensemble_mlp(
+    n: int, input_dim: int, output_dim: int, net_arch: list[int], activation_fn: type[nn.Module]
+) -> list[nn.Module]:
+    """``create_mlp`` with every ``nn.Linear`` replaced by an ``EnsembleLinear`` of ``n`` members."""
+    layers: list[nn.Module] = []
+    last = input_dim
+    for width in net_arch:
+        layers += [EnsembleLinear(n, last, width), activation_fn()]
+        last = width
+    if output_dim > 0:
+        layers.append(EnsembleLinear(n, last, output_dim))
+    return layers
+
+
 class BottleneckNet(nn.Module):
     """
     x = (inputs, belief) -> trunk -> w = tanh(u), u ~ N(mu(x), sigma(x)) -> head(w, inputs) -> output. The stochastic
@@ -51,6 +87,9 @@ class BottleneckNet(nn.Module):
     needs to carry what the belief adds. w is squashed so that the paper's uniform q(w | s) is a proper density (on
     the cube (-1, 1)^d): unsquashed, beta E[log p(w)] has no minimum (scale w up and the next layer down). Without a
     bottleneck it is a plain MLP of (inputs, belief).
+
+    With ``ensemble_size`` n, it is n independent such networks evaluated together (twin Q in one batched pass,
+    fewer and larger kernels); outputs gain a leading axis of size n. Same computation as n separate networks.
 
     :param input_dim: size of the inputs that bypass the bottleneck
     :param belief_dim: size of the belief (0 without embedding)
@@ -60,6 +99,7 @@ class BottleneckNet(nn.Module):
     :param bottleneck_dim: size of w (default: the width of the layer it follows)
     :param activation_fn: activation
     :param use_bottleneck: False gives a plain MLP
+    :param ensemble_size: None for one network, n for n networks batched together
     """
 
     def __init__(
@@ -72,20 +112,27 @@ class BottleneckNet(nn.Module):
         bottleneck_dim: int | None,
         activation_fn: type[nn.Module],
         use_bottleneck: bool = True,
+        ensemble_size: int | None = None,
     ):
         super().__init__()
         self.use_bottleneck = use_bottleneck
+        self.ensemble_size = ensemble_size
+
+        def mlp(in_dim: int, out_dim: int, arch: list[int]) -> nn.Sequential:
+            if ensemble_size is None:
+                return nn.Sequential(*create_mlp(in_dim, out_dim, arch, activation_fn))
+            return nn.Sequential(*ensemble_mlp(ensemble_size, in_dim, out_dim, arch, activation_fn))
+
         if not use_bottleneck:
-            self.trunk = nn.Sequential(*create_mlp(input_dim + belief_dim, output_dim, net_arch, activation_fn))
+            self.trunk = mlp(input_dim + belief_dim, output_dim, net_arch)
             return
         if not 1 <= bottleneck_layer <= len(net_arch):
             raise ValueError(
                 f"bottleneck_layer must be in [1, {len(net_arch)}] for net_arch={net_arch}, got {bottleneck_layer}."
             )
         width = bottleneck_dim or net_arch[bottleneck_layer - 1]
-        trunk = create_mlp(input_dim + belief_dim, -1, net_arch[:bottleneck_layer], activation_fn)
-        self.trunk = nn.Sequential(*trunk, nn.Linear(net_arch[bottleneck_layer - 1], 2 * width))
-        self.head = nn.Sequential(*create_mlp(width + input_dim, output_dim, net_arch[bottleneck_layer:], activation_fn))
+        self.trunk = mlp(input_dim + belief_dim, 2 * width, net_arch[:bottleneck_layer])
+        self.head = mlp(width + input_dim, output_dim, net_arch[bottleneck_layer:])
 
     def forward(self, inputs: th.Tensor, belief: th.Tensor, sample: bool) -> tuple[th.Tensor, th.Tensor | None]:
         """
@@ -106,6 +153,8 @@ class BottleneckNet(nn.Module):
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """Draw w (or take its mean) and compute the output from (w, inputs)."""
         w, log_p = squashed_gaussian_sample(mu, log_std, sample)
+        if self.ensemble_size is not None:
+            inputs = inputs.expand(self.ensemble_size, *inputs.shape)
         return self.head(th.cat([w, inputs], dim=-1)), log_p
 
 
@@ -149,13 +198,25 @@ class BeliefActor(nn.Module):
 
 
 class BeliefCritic(nn.Module):
-    """Twin Q(s, b, a) and V(s, b), each with its own bottleneck. One optimizer: their losses share no parameters."""
+    """
+    Twin Q(s, b, a) and V(s, b), each with its own bottleneck. One optimizer: their losses share no parameters.
 
-    def __init__(self, obs_dim: int, belief_dim: int, action_dim: int, n_critics: int = 2, **net_kwargs: Any):
+    :param fused: the Q networks as one ensemble (``BottleneckNet(ensemble_size=n_critics)``), evaluated in one
+        batched pass; False keeps them as separate networks, the plain reference formulation (same values)
+    """
+
+    def __init__(
+        self, obs_dim: int, belief_dim: int, action_dim: int, n_critics: int = 2, fused: bool = True, **net_kwargs: Any
+    ):
         super().__init__()
-        self.q_nets = nn.ModuleList(
-            [BottleneckNet(obs_dim + action_dim, belief_dim, 1, **net_kwargs) for _ in range(n_critics)]
-        )
+        self.n_critics = n_critics
+        self.q_nets: nn.Module
+        if fused:
+            self.q_nets = BottleneckNet(obs_dim + action_dim, belief_dim, 1, ensemble_size=n_critics, **net_kwargs)
+        else:
+            self.q_nets = nn.ModuleList(
+                [BottleneckNet(obs_dim + action_dim, belief_dim, 1, **net_kwargs) for _ in range(n_critics)]
+            )
         self.v_net = BottleneckNet(obs_dim, belief_dim, 1, **net_kwargs)
         self.optimizer: th.optim.Optimizer
 
@@ -163,8 +224,11 @@ class BeliefCritic(nn.Module):
         self, obs: th.Tensor, belief: th.Tensor, actions: th.Tensor, sample: bool
     ) -> tuple[list[th.Tensor], list[th.Tensor | None]]:
         inputs = th.cat([obs, actions], dim=-1)
-        outputs = [q_net(inputs, belief, sample) for q_net in self.q_nets]
-        return [q for q, _ in outputs], [log_p for _, log_p in outputs]
+        if isinstance(self.q_nets, nn.ModuleList):
+            outputs = [q_net(inputs, belief, sample) for q_net in self.q_nets]
+            return [q for q, _ in outputs], [log_p for _, log_p in outputs]
+        q, log_p = self.q_nets(inputs, belief, sample)
+        return list(q.unbind(0)), [None] * self.n_critics if log_p is None else list(log_p.unbind(0))
 
     def min_q(self, obs: th.Tensor, belief: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """min_j Q_j at the mean of each bottleneck (the form used inside targets and the actor loss)."""
@@ -203,6 +267,7 @@ class BeliefPolicy(BasePolicy):
     :param use_embedding: False for the NoEmb ablation (no encoder: networks see the state alone)
     :param online_belief_limit: transitions after which the online belief is fixed (None: never)
     :param n_critics: number of Q networks (min over them)
+    :param fused_critics: evaluate the Q networks as one batched ensemble (False: separate networks, same values)
     :param optimizer_class: optimizer of each parameter group
     :param optimizer_kwargs: its keyword arguments
     """
@@ -224,6 +289,7 @@ class BeliefPolicy(BasePolicy):
         use_embedding: bool = True,
         online_belief_limit: int | None = 64,
         n_critics: int = 2,
+        fused_critics: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
@@ -252,6 +318,7 @@ class BeliefPolicy(BasePolicy):
         self.use_embedding = use_embedding
         self.online_belief_limit = online_belief_limit
         self.n_critics = n_critics
+        self.fused_critics = fused_critics
         self.obs_dim = int(state_space.shape[0])
         self.action_dim = int(np.prod(action_space.shape))
         transition_dim = int(np.prod(observation_space[TRANSITION_KEY].shape))  # type: ignore[arg-type]
@@ -282,7 +349,9 @@ class BeliefPolicy(BasePolicy):
 
         self.actor = BeliefActor(self.obs_dim, belief_dim, self.action_dim, **net_kwargs("pi"))
         critic_kwargs = net_kwargs("qf")
-        self.critic = BeliefCritic(self.obs_dim, belief_dim, self.action_dim, n_critics=n_critics, **critic_kwargs)
+        self.critic = BeliefCritic(
+            self.obs_dim, belief_dim, self.action_dim, n_critics=n_critics, fused=fused_critics, **critic_kwargs
+        )
         if arch["vf"] != arch["qf"]:
             self.critic.v_net = BottleneckNet(self.obs_dim, belief_dim, 1, **net_kwargs("vf"))
         self.vf_target = copy.deepcopy(self.critic.v_net)
@@ -290,9 +359,10 @@ class BeliefPolicy(BasePolicy):
 
         self._all_modules: list[nn.Module] | None = None
         self._polyak_pairs: tuple[list[th.Tensor], list[th.Tensor]] | None = None
-        if optimizer_class is th.optim.Adam:
-            # One multi-tensor kernel per step instead of a loop over parameters (the default on CPU).
-            self.optimizer_kwargs.setdefault("foreach", True)
+        if optimizer_class is th.optim.Adam and "foreach" not in self.optimizer_kwargs:
+            # The fused kernel (CPU and CUDA): the same Adam step as the default per-parameter loop, about twice as
+            # fast on the CPU (benchmarks/update_profile.py).
+            self.optimizer_kwargs.setdefault("fused", True)
         self.actor.optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
         )
@@ -319,6 +389,7 @@ class BeliefPolicy(BasePolicy):
             use_embedding=self.use_embedding,
             online_belief_limit=self.online_belief_limit,
             n_critics=self.n_critics,
+            fused_critics=self.fused_critics,
             optimizer_class=self.optimizer_class,
             optimizer_kwargs=self.optimizer_kwargs,
             lr_schedule=self._dummy_schedule,
@@ -394,12 +465,12 @@ class BeliefPolicy(BasePolicy):
         return actions, numpy_state
 
     def set_training_mode(self, mode: bool) -> None:
-        # predict() and train() alternate every step; nn.Module.train's recursive walk costs more than a small
-        # forward pass, so flip the flags of a precomputed module list instead.
+        # predict() and train() alternate every step; nn.Module.train's recursive walk and nn.Module.__setattr__
+        # cost more than a small forward pass, so set the plain ``training`` attribute of a precomputed module list.
         if self._all_modules is None:
             self._all_modules = list(self.modules())
         for module in self._all_modules:
-            module.training = mode
+            object.__setattr__(module, "training", mode)
 
 
 def prior_observation(observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

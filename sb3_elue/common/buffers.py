@@ -53,6 +53,11 @@ def _as_task_id(info: dict[str, Any], row: int) -> int:
             f"({type(task_id).__name__}). Is the env a sb3_elue.envs.MetaTaskEnv that was reset before stepping? "
             "A task_id of None means no task is active."
         )
+    if task_id < 0:
+        raise ValueError(
+            f"MultiTaskReplayBuffer.add: infos[{row}]['task_id'] is {task_id}, out of range: task ids are the "
+            "non-negative indices of the tasks in their split (MetaTaskEnv's task_ids): make the env report 0, 1, ..."
+        )
     return int(task_id)
 
 
@@ -284,6 +289,18 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         """
         slot = self._slot_of.get(int(task_id))
         return 0 if slot is None else int(self._sizes[slot])
+
+    def task_transitions(self, task_id: int) -> TaskBatch:
+        """
+        :param task_id: a task id that holds data
+        :return: every transition stored for the task, oldest first, as a :class:`TaskBatch` ``[1, task_size, ...]``
+        """
+        slot = int(self._slots_of([task_id])[0])
+        size, position = int(self._sizes[slot]), int(self._positions[slot])
+        # A full ring's oldest row is the next one to be overwritten
+        rows = np.arange(size) if size < self.buffer_size else (position + np.arange(size)) % self.buffer_size
+        fields = self._gather(slot * self.buffer_size + rows[None])
+        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
     # ----------------------------------------------------------------- sampling
     def _slots_of(self, task_ids: Sequence[int] | np.ndarray) -> np.ndarray:

@@ -1,6 +1,5 @@
 """ELUE: embedding learning and evaluation of uncertainty (Imagawa, Hiraoka, Tsuruoka), meta-training (Algorithm 1)."""
 
-from collections import defaultdict
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -14,6 +13,8 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
+from sb3_elue.common.save_util import CheckpointMixin
 from sb3_elue.elue import adaptation, losses
 from sb3_elue.elue.adaptation import AdaptationResult
 from sb3_elue.elue.embedding import EmbeddingModel, embedding_loss
@@ -49,7 +50,7 @@ def _flatten(x: th.Tensor) -> th.Tensor:
     return x.reshape(x.shape[0] * x.shape[1], x.shape[-1])
 
 
-class ELUE(OffPolicyAlgorithm):
+class ELUE(CheckpointMixin, OffPolicyAlgorithm):
     """
     ELUE: off-policy meta-RL with a permutation-invariant task embedding, trained as a conditional VAE on
     transitions sampled from each task's replay buffer (policy-independent), and belief-conditional actor, Q and V
@@ -61,7 +62,8 @@ class ELUE(OffPolicyAlgorithm):
     :param policy: the policy model ("BeliefPolicy")
     :param env: a task-sampling env (``sb3_elue.make_meta_vec_env`` or a registered ``sb3_elue/<name>`` id)
     :param learning_rate: learning rate of every optimizer (embedding, actor, critics); may be a schedule
-    :param buffer_size: capacity of EACH task's replay ring
+    :param buffer_size: capacity of EACH task's replay ring; at least ``max_context`` and
+        ``batch_size // meta_batch_size``
     :param learning_starts: environment steps collected before any gradient step (the initial sampling)
     :param batch_size: RL transitions per gradient step, over all tasks of the meta-batch
     :param tau: Polyak coefficient of the target V network
@@ -207,6 +209,15 @@ class ELUE(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         if self.observation_space is not None:
             check_meta_observation_space(self.observation_space)
+        # Checked here, not in __init__: load() builds the model with default arguments, then sets the saved ones.
+        per_task_batch = self.batch_size // self.meta_batch_size
+        if self.buffer_size < max(self.max_context, per_task_batch):
+            raise ValueError(
+                f"buffer_size ({self.buffer_size}) is the capacity of each task's ring and must hold a context of "
+                f"max_context ({self.max_context}) transitions and a task's share of the RL batch, batch_size // "
+                f"meta_batch_size ({per_task_batch}): raise buffer_size to at least "
+                f"{max(self.max_context, per_task_batch)}, or lower max_context / batch_size."
+            )
         self.betas  # noqa: B018  (validates bottleneck_coef before anything is built)
         self.policy_kwargs = dict(self.policy_kwargs)  # the caller's dict stays as it was passed
         self.policy_kwargs.setdefault("online_belief_limit", self.max_context)
@@ -284,7 +295,7 @@ class ELUE(OffPolicyAlgorithm):
         sizes = th.randint(low, high + 1, (n_tasks, 1), device=self.device)
         return (th.arange(width, device=self.device).unsqueeze(0) < sizes).float().unsqueeze(-1)
 
-    def _embedding_step(self, logs: dict[str, list[float]]) -> None:
+    def _embedding_step(self, logs: TrainLogs) -> None:
         """Eq. (embed_loss) on contexts of k in [1, max_context] transitions from each task's own buffer."""
         assert self.embedding is not None
         tasks = self._tasks_with_data()
@@ -295,10 +306,10 @@ class ELUE(OffPolicyAlgorithm):
         result = embedding_loss(self.embedding, context, mask, self.kl_weight)
         self._optimize([self.embedding], result.loss)
         self._n_embedding_updates += 1
-        logs["embedding_loss"].append(result.loss.item())
-        logs["reward_nll"].append(result.reward_nll.item())
-        logs["state_nll"].append(result.state_nll.item())
-        logs["kl"].append(result.kl.item())
+        logs["embedding_loss"].append(result.loss.detach())
+        logs["reward_nll"].append(result.reward_nll.detach())
+        logs["state_nll"].append(result.state_nll.detach())
+        logs["kl"].append(result.kl.detach())
 
     def _training_beliefs(self, tasks: np.ndarray, batch: TaskBatch) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -320,7 +331,7 @@ class ELUE(OffPolicyAlgorithm):
             next_belief = encoder.belief(next_sum, (count + 1.0).unsqueeze(1).expand(-1, n, -1))
         return belief.unsqueeze(1).expand(-1, n, -1), next_belief
 
-    def _rl_step(self, logs: dict[str, list[float]], batch_size: int) -> None:
+    def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
         """Eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on a meta-batch of tasks."""
         tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
         batch = self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
@@ -329,9 +340,9 @@ class ELUE(OffPolicyAlgorithm):
         flat = TaskBatch(*(_flatten(x) for x in batch))
         self.update_networks(flat, NetworkBeliefs(belief, belief, belief, next_belief), logs)
         if self.embedding is not None:
-            logs["belief_sigma"].append(belief[:, self.policy.latent_dim :].mean().item())
+            logs["belief_sigma"].append(belief[:, self.policy.latent_dim :].mean())
 
-    def update_networks(self, batch: TaskBatch, beliefs: NetworkBeliefs, logs: dict[str, list[float]]) -> None:
+    def update_networks(self, batch: TaskBatch, beliefs: NetworkBeliefs, logs: TrainLogs) -> None:
         """
         One gradient step of pi, Q and V on flat transitions [n, ...] given the beliefs each network sees: the update
         of meta-training and, with the adapted belief copies, of meta-test adaptation (Algorithm 2).
@@ -368,13 +379,14 @@ class ELUE(OffPolicyAlgorithm):
             sources, targets = self.policy.polyak_pairs()
             th._foreach_lerp_(targets, sources, self.tau)  # Polyak, one kernel for all tensors
 
-        logs["actor_loss"].append(actor_loss.item())
-        logs["q_loss"].append(q_loss.item())
-        logs["v_loss"].append(v_loss.item())
-        logs["log_prob_pi"].append(log_prob.mean().item())
+        logs["actor_loss"].append(actor_loss.detach())
+        logs["q_loss"].append(q_loss.detach())
+        logs["v_loss"].append(v_loss.detach())
+        logs["log_prob_pi"].append(log_prob.detach().mean())
         if use_bottleneck:
-            logs["bottleneck_q"].append(th.stack([lp.mean() for lp in q_log_w if lp is not None]).mean().item())
-            logs["bottleneck_v"].append(0.0 if v_log_w is None else v_log_w.mean().item())
+            logs["bottleneck_q"].append(th.stack([lp.detach().mean() for lp in q_log_w if lp is not None]).mean())
+            if v_log_w is not None:
+                logs["bottleneck_v"].append(v_log_w.detach().mean())
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Algorithm 1's training steps: embedding steps (first ``initial_embedding_steps`` of them) and RL steps."""
@@ -383,7 +395,7 @@ class ELUE(OffPolicyAlgorithm):
         if self.embedding is not None:
             optimizers.append(self.embedding.optimizer)  # type: ignore[arg-type]
         self._update_learning_rate(optimizers)
-        logs: dict[str, list[float]] = defaultdict(list)
+        logs = new_train_logs()
 
         if self.embedding is not None:
             while self._n_embedding_updates < self.initial_embedding_steps:
@@ -396,8 +408,8 @@ class ELUE(OffPolicyAlgorithm):
 
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/n_embedding_updates", self._n_embedding_updates, exclude="tensorboard")
-        for key, values in logs.items():
-            self.logger.record(f"train/{key}", float(np.mean(values)))
+        for key, value in mean_train_logs(logs).items():
+            self.logger.record(f"train/{key}", value)
 
     def learn(
         self: SelfELUE,

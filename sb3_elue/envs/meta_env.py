@@ -108,6 +108,9 @@ class MetaTaskEnv(gym.Env):
         ids = list(range(len(tasks))) if task_ids is None else [int(i) for i in task_ids]
         if len(ids) != len(tasks):
             raise ValueError(f"task_ids has {len(ids)} entries for {len(tasks)} tasks.")
+        # The replay buffer keeps one ring per id: a repeated id would mix two tasks' transitions.
+        if len(set(ids)) != len(ids) or min(ids) < 0:
+            raise ValueError(f"task_ids must be distinct non-negative integers (one replay ring per id), got {ids}.")
 
         self.env = env
         self._set_task = _find_set_task(env)
@@ -182,12 +185,14 @@ class MetaTaskEnv(gym.Env):
         info["episode_in_task"] = self._episode_in_task
         return info
 
-    def _check_finite(self, name: str, value: np.ndarray | float) -> None:
+    def _check_finite(self, name: str, value: np.ndarray | float, step: int | None) -> None:
+        """Raise, naming the step (None: the reset) of the episode and the task, if ``value`` is not finite."""
         finite = math.isfinite(value) if isinstance(value, float) else np.isfinite(value).all()
         if not finite:
+            at = "reset" if step is None else f"step {step}"
             raise ValueError(
-                f"The env returned a non-finite {name} ({value}) at step {self._step_in_episode} of episode "
-                f"{self._episode_in_task} of task {self.task_id}. Fix the env, or clip/mask its output."
+                f"The env returned a non-finite {name} ({value}) at {at} of episode {self._episode_in_task} of task "
+                f"{self.task_id}. Fix the env, or clip/mask its output."
             )
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -212,7 +217,7 @@ class MetaTaskEnv(gym.Env):
         obs, info = self.env.reset(seed=seed)
         self._state = np.asarray(obs, dtype=np.float32)
         self._step_in_episode = 0
-        self._check_finite("observation", self._state)
+        self._check_finite("observation", self._state, None)
         return self._observation(new_task), self._info(info)
 
     def _normalise_action(self, action: np.ndarray, out: np.ndarray) -> None:
@@ -233,9 +238,9 @@ class MetaTaskEnv(gym.Env):
             raise RuntimeError("Call reset() before step().")
         obs, reward, terminated, truncated, info = self.env.step(action)
         next_state = np.asarray(obs, dtype=np.float32)
-        self._check_finite("observation", next_state)
+        self._check_finite("observation", next_state, self._step_in_episode)
         reward = float(reward)
-        self._check_finite("reward", reward)
+        self._check_finite("reward", reward, self._step_in_episode)
         # Written in place (observations hand out copies): every numpy call costs about a microsecond, every step.
         o, a = self.obs_dim, self.action_dim
         self._transition[:o] = self._state

@@ -28,7 +28,7 @@ try:
 except ImportError as error:  # pragma: no cover
     raise ImportError("sb3_elue.plots needs matplotlib: pip install sb3-elue[plots]") from error
 
-from sb3_elue.common.evaluation import BeliefMode, MetaEvaluation, _single_env, evaluate_meta
+from sb3_elue.common.evaluation import BeliefMode, MetaEvaluation, single_env, evaluate_meta
 from sb3_elue.envs.metaworld import MetaWorldEnv
 from sb3_elue.envs.point import PointGoalEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
@@ -112,13 +112,15 @@ def _draw_runs(ax: Axes, runs: dict[str, list[PathLike]], x_key: str, y_key: str
             ax.fill_between(x, mean - std, mean + std, color=line.get_color(), alpha=0.2)
 
 
-def _figure(n_panels: int, width: float = 5.0, height: float = 3.6) -> tuple[Figure, list[Axes]]:
+def new_figure(n_panels: int, width: float = 5.0, height: float = 3.6) -> tuple[Figure, list[Axes]]:
+    """A figure of ``n_panels`` side by side in the house style (no pyplot state: safe in workers and tests)."""
     figure = Figure(figsize=(width * n_panels, height), layout="constrained")
     FigureCanvasAgg(figure)
     return figure, list(figure.subplots(1, n_panels, squeeze=False)[0])
 
 
-def _save(figure: Figure, path: PathLike | None) -> Figure:
+def save_figure(figure: Figure, path: PathLike | None) -> Figure:
+    """Write ``figure`` to ``path`` (PNG, folders created) unless it is None; return the figure."""
     if path is not None:
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         figure.savefig(path, dpi=120)
@@ -144,14 +146,14 @@ def plot_meta_training(
     :param title: figure title
     """
     grouped = _as_runs(runs)
-    figure, axes = _figure(len(episodes))
+    figure, axes = new_figure(len(episodes))
     for ax, episode in zip(axes, episodes, strict=True):
         _draw_runs(ax, grouped, x_key, f"eval/{episode}_episode_return")
         ax.set(title=f"{episode} episode", xlabel="meta-training steps", ylabel="meta-test return")
         ax.legend(fontsize="small")
     if title:
         figure.suptitle(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_adaptation(
@@ -174,13 +176,13 @@ def plot_adaptation(
     panels = [("adapt/episode_return", "episode return")]
     if with_success:
         panels.append(("adapt/episode_success", "success"))
-    figure, axes = _figure(len(panels))
+    figure, axes = new_figure(len(panels))
     for ax, (key, label) in zip(axes, panels, strict=True):
         _draw_runs(ax, grouped, "adapt/timesteps", key, window)
         ax.set(xlabel="meta-test steps", ylabel=label)
         ax.legend(fontsize="small")
     figure.suptitle(title or "meta-test adaptation")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _mode_of(path: PathLike) -> str:
@@ -200,7 +202,7 @@ def plot_meta_test_episodes(
     :param path: PNG to write (None: only return the figure)
     :param title: figure title
     """
-    figure, (ax,) = _figure(1)
+    figure, (ax,) = new_figure(1)
     for label, evaluation in evaluations.items():
         episodes = np.arange(1, len(evaluation.mean) + 1)
         (line,) = ax.plot(episodes, evaluation.mean, marker="o", label=label)
@@ -210,7 +212,7 @@ def plot_meta_test_episodes(
     ax.set(xlabel="episode of the trial", ylabel="return", title=title or "meta-test on held-out tasks")
     ax.set_xticks(np.arange(1, max(len(e.mean) for e in evaluations.values()) + 1))
     ax.legend(fontsize="small")
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def _positions(env: Any, state: np.ndarray, task: int) -> list[float]:
@@ -250,7 +252,7 @@ def record_trajectories(
     :param deterministic: deterministic actions
     :return: the evaluation's returns and successes
     """
-    gym_env = _single_env(env)
+    gym_env = single_env(env)
     rows: list[list[float]] = []
     steps: dict[tuple[int, int], int] = {}
 
@@ -287,7 +289,7 @@ def plot_trajectories(
     tables = [read_csv(p) for p in ([paths] if isinstance(paths, str | os.PathLike) else paths)]
     present = sorted({int(e) for table in tables for e in np.unique(table["episode"])})
     chosen = [e for e in episodes if e in present] or present
-    figure, axes = _figure(len(chosen), width=4.2, height=4.0)
+    figure, axes = new_figure(len(chosen), width=4.2, height=4.0)
     for ax, episode in zip(axes, chosen, strict=True):
         for table in tables:
             for task in np.unique(table["task"]):
@@ -308,7 +310,7 @@ def plot_trajectories(
         ax.set(title=f"episode {episode}", xlabel="x", ylabel="y", aspect="equal")
     if title:
         figure.suptitle(title)
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -1,5 +1,6 @@
 """
-RL Zoo integration: run rl_zoo3's own scripts with ELUE registered in its registries.
+RL Zoo integration: run rl_zoo3's own scripts with ELUE (and the PEARL baseline, ``--algo pearl`` with
+``zoo_configs/pearl.yml``) registered in its registries.
 
     python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0 -conf zoo_configs/elue.yml
     python -m sb3_elue.zoo enjoy --algo elue --env sb3_elue/PointGoal-v0 -f logs --no-render
@@ -7,7 +8,7 @@ RL Zoo integration: run rl_zoo3's own scripts with ELUE registered in its regist
         -optimize --storage sqlite:///elue.db --study-name point-goal --n-trials 20
 
 The commands are the zoo's ``train`` and ``enjoy``, with all their flags (rl_zoo3's plot scripts need no ELUE: run
-them with ``python -m rl_zoo3.cli``); ELUE only adds itself to ``ALGOS``, ``HYPERPARAMS_SAMPLER``
+them with ``python -m rl_zoo3.cli``); ELUE and PEARL only add themselves to ``ALGOS``, ``HYPERPARAMS_SAMPLER``
 and ``HYPERPARAMS_CONVERTER``. One default differs, because meta-RL is scored on held-out tasks: unless a ``split``
 is given, the zoo's evaluation env (``train``: ``--eval-env-kwargs``, used by EvalCallback and by each trial of
 ``-optimize``) and the env of ``enjoy`` (``--env-kwargs``) use the test split. See docs/zoo.md.
@@ -23,15 +24,17 @@ from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.train import train
 from rl_zoo3.utils import ALGOS
 
-from sb3_elue import ELUE
+from sb3_elue import ELUE, PEARL
 
 ALGO = "elue"
+PEARL_ALGO = "pearl"
 TEST_SPLIT = "split:'test'"  # a zoo StoreDict entry: "key:python expression"
 ENV_KWARGS_FLAGS = ("--env-kwargs", "--eval-env-kwargs")
 
 # Sizes of the networks the sampler chooses from ("large" is the authors' configuration).
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "large": [256, 256, 256]}
 EMBEDDING_WIDTHS = {"small": 64, "medium": 128, "large": 300}
+PEARL_ENCODER_ARCHS = {"small": [64, 64], "medium": [128, 128], "large": [200, 200, 200]}  # "large": PEARL's
 
 
 def convert_elue_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
@@ -98,11 +101,70 @@ def sample_elue_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     return hyperparams
 
 
+def convert_pearl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    PEARL keyword arguments from the raw values a trial sampled (``trial.params``), as :func:`convert_elue_params`.
+
+    :param sampled_params: the values drawn by :func:`sample_pearl_params`
+    :return: keyword arguments of ``PEARL``; ``policy_kwargs`` replaces the YAML's
+    """
+    params = dict(sampled_params)
+    meta_batch_size = params.pop("meta_batch_size")
+    batch_size = meta_batch_size * params.pop("task_batch_size")
+    gamma = 1.0 - params.pop("one_minus_gamma")
+    policy_kwargs = {
+        "net_arch": NET_ARCHS[params.pop("net_arch")],
+        "latent_dim": params.pop("latent_dim"),
+        "encoder_arch": PEARL_ENCODER_ARCHS[params.pop("encoder_arch")],
+    }
+    return {
+        **params,
+        "gamma": gamma,
+        "meta_batch_size": meta_batch_size,
+        "batch_size": batch_size,
+        "policy_kwargs": policy_kwargs,
+    }
+
+
+def sample_pearl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna search space of PEARL (``HYPERPARAMS_SAMPLER["pearl"]``): context, KL, reward scale and RL settings.
+    Arguments as the zoo's samplers.
+
+    :param trial: the Optuna trial
+    :param n_actions: action dimension (unused)
+    :param n_envs: number of training envs (unused)
+    :param additional_args: the zoo's extra arguments (unused)
+    :return: keyword arguments of ``PEARL``
+    """
+    sampled = {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-3, 0.15, log=True),
+        "tau": trial.suggest_float("tau", 1e-3, 0.02, log=True),
+        "reward_scale": trial.suggest_float("reward_scale", 1.0, 100.0, log=True),
+        "meta_batch_size": trial.suggest_categorical("meta_batch_size", [4, 8, 16]),
+        "task_batch_size": trial.suggest_categorical("task_batch_size", [8, 16, 32]),
+        "context_size": trial.suggest_categorical("context_size", [16, 32, 64, 128]),
+        "context_buffer_size": trial.suggest_categorical("context_buffer_size", [100, 400, 1000]),
+        "kl_weight": trial.suggest_float("kl_weight", 0.01, 1.0, log=True),
+        "latent_dim": trial.suggest_int("latent_dim", 2, 16),
+        "encoder_arch": trial.suggest_categorical("encoder_arch", list(PEARL_ENCODER_ARCHS)),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
+    }
+    hyperparams = convert_pearl_params(sampled)
+    trial.set_user_attr("gamma", hyperparams["gamma"])
+    trial.set_user_attr("batch_size", hyperparams["batch_size"])
+    return hyperparams
+
+
 def register() -> None:
-    """Add ELUE to rl_zoo3's registries (idempotent); the zoo's ``--algo`` choices are read from ``ALGOS``."""
+    """Add ELUE and PEARL to rl_zoo3's registries (idempotent); the zoo's ``--algo`` choices are read from ``ALGOS``."""
     ALGOS[ALGO] = ELUE
     HYPERPARAMS_SAMPLER[ALGO] = sample_elue_params
     HYPERPARAMS_CONVERTER[ALGO] = convert_elue_params
+    ALGOS[PEARL_ALGO] = PEARL
+    HYPERPARAMS_SAMPLER[PEARL_ALGO] = sample_pearl_params
+    HYPERPARAMS_CONVERTER[PEARL_ALGO] = convert_pearl_params
 
 
 def _env_kwargs_parser(*flags: str) -> argparse.ArgumentParser:
@@ -176,7 +238,7 @@ def check_trial_id(args: list[str]) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     """
-    ``python -m sb3_elue.zoo train|enjoy [zoo arguments]``: rl_zoo3's script with ELUE registered.
+    ``python -m sb3_elue.zoo train|enjoy [zoo arguments]``: rl_zoo3's script with ELUE and PEARL registered.
 
     :param argv: the script and its arguments (default: ``sys.argv[1:]``)
     """

@@ -35,6 +35,19 @@ class TaskBatch(NamedTuple):
     rewards: th.Tensor
     dones: th.Tensor
 
+    def transitions(self) -> th.Tensor:
+        """c = (s, a, r, s') in the layout of MetaTaskEnv's ``transition``: ``[n_tasks, n_per_task, transition_dim]``."""
+        return th.cat([self.observations, self.actions, self.rewards, self.next_observations], dim=-1)
+
+    def merge_tasks(self) -> "TaskBatch":
+        """The same transitions as one flat batch, every tensor ``[n_tasks * n_per_task, ...]``."""
+        return TaskBatch(*(merge_task_axis(x) for x in self))
+
+
+def merge_task_axis(x: th.Tensor) -> th.Tensor:
+    """[tasks, n, d] -> [tasks * n, d] (explicit sizes: d may be 0, e.g. an empty belief without embedding)."""
+    return x.reshape(x.shape[0] * x.shape[1], x.shape[-1])
+
 
 def _as_task_id(info: dict[str, Any], row: int) -> int:
     """``info["task_id"]`` as a Python int, or a clear error when the env does not report one."""

@@ -8,7 +8,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_elue.common.evaluation import MetaEvaluation, _single_env, evaluate_meta, warn_if_train_split
+from sb3_elue.common.evaluation import MetaEvaluation, single_env, evaluate_meta, warn_if_train_split
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # The episodes of a trial that get their own keys: the paper's figures plot the first and the third.
@@ -62,7 +62,7 @@ class MetaEvalCallback(BaseCallback):
         self._next_eval = eval_freq
 
     def _init_callback(self) -> None:
-        gym_env = _single_env(self.eval_env)  # type: ignore[arg-type]
+        gym_env = single_env(self.eval_env)  # type: ignore[arg-type]
         warn_if_train_split(unwrap_meta_env(gym_env), "MetaEvalCallback")
         for folder in (self.best_model_save_path, self.log_path):
             if folder is not None:

@@ -55,7 +55,8 @@ class MetaEvaluation:
         }
 
 
-def _single_env(env: gym.Env | VecEnv) -> gym.Env:
+def single_env(env: gym.Env | VecEnv) -> gym.Env:
+    """The env to drive task by task: ``env`` itself, or the only env of a DummyVecEnv."""
     if isinstance(env, DummyVecEnv):
         return env.envs[0]
     if isinstance(env, VecEnv):
@@ -94,7 +95,7 @@ def evaluate_meta(
     Run one trial of ``episodes_per_task`` episodes on each of the first ``n_tasks`` tasks of ``env``'s split.
     The belief is carried across the trial's episodes; ``belief="prior"`` keeps it at the prior (NoBelUpdate).
 
-    :param model: an ELUE model (anything with ``predict(obs, state, deterministic=...)``)
+    :param model: an ELUE or PEARL model (anything with ``predict(obs, state, episode_start, deterministic)``)
     :param env: a MetaTaskEnv (possibly wrapped) or a DummyVecEnv of them; its first env is used
     :param n_tasks: tasks to evaluate (default: every task of the split)
     :param episodes_per_task: episodes per trial
@@ -105,7 +106,7 @@ def evaluate_meta(
     """
     if belief not in ("online", "prior"):
         raise ValueError(f"belief must be 'online' or 'prior', got {belief!r}.")
-    gym_env = _single_env(env)
+    gym_env = single_env(env)
     meta = unwrap_meta_env(gym_env)
     n_tasks = len(meta.tasks) if n_tasks is None else n_tasks
     if not 1 <= n_tasks <= len(meta.tasks):
@@ -125,9 +126,13 @@ def evaluate_meta(
                 if step_callback is not None:
                     step_callback(task, episode, obs)
                 done, success = False, False
+                episode_start = np.array([True])  # PEARL draws z at episode starts; ELUE ignores it
                 while not done:
                     seen = prior_observation(obs) if belief == "prior" else obs
-                    action, state = model.predict(_batch(seen), state=state, deterministic=deterministic)
+                    action, state = model.predict(
+                        _batch(seen), state=state, episode_start=episode_start, deterministic=deterministic
+                    )
+                    episode_start = np.array([False])
                     obs, reward, terminated, truncated, info = gym_env.step(action[0])
                     if step_callback is not None:
                         step_callback(task, episode, obs)

@@ -14,7 +14,7 @@ which ``predict`` uses instead of the online belief. It saves and loads like any
 import os
 import sys
 from collections import defaultdict
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -27,13 +27,16 @@ from stable_baselines3.common.type_aliases import GymEnv, PyTorchObs, Schedule
 from stable_baselines3.common.utils import ConstantSchedule, set_random_seed
 from torch import nn
 
+from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
-from sb3_elue.common.evaluation import _single_env, warn_if_train_split
+from sb3_elue.common.evaluation import single_env, warn_if_train_split
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 from sb3_elue.envs.meta_env import OBSERVATION_KEY
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 if TYPE_CHECKING:
+    from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+
     from sb3_elue.elue.elue import ELUE
 
 BELIEF_KEYS = ("pi", "qf", "vf")  # one belief copy per network, the keys of ELUE.betas
@@ -64,6 +67,22 @@ ELUE_ADAPTATION_MODES: dict[str, AdaptationMode] = {
         AdaptationMode("belgrad", "also train a copy of the fixed belief per network (BelGrad, ELUE's default)", True, True),
     )
 }
+
+
+@dataclass(frozen=True)
+class AdaptationHooks:
+    """
+    What an algorithm plugs into :func:`adapt`'s loop (ELUE's are the default, PEARL's live in ``sb3_elue.pearl``).
+
+    :param check: raises when the model cannot be adapted
+    :param end_initial_sampling: called once when the initial sampling ends, with (model, mode, learning rate,
+        the current batched observation, the policy's state)
+    :param gradient_step: one gradient step, with (model, buffer, task id, batch size, logs)
+    """
+
+    check: Callable[[Any], None]
+    end_initial_sampling: Callable[[Any, AdaptationMode, float, dict[str, np.ndarray], Any], None]
+    gradient_step: Callable[[Any, MultiTaskReplayBuffer, int, int, TrainLogs], None]
 
 
 def get_adaptation_mode(name: str, modes: Mapping[str, AdaptationMode] = ELUE_ADAPTATION_MODES) -> AdaptationMode:
@@ -238,9 +257,7 @@ def _adapted_policy(model: "ELUE", mode: AdaptationMode, learning_rate: float) -
     return policy
 
 
-def gradient_step(
-    model: "ELUE", buffer: MultiTaskReplayBuffer, task_id: int, batch_size: int, logs: dict[str, list[float]]
-) -> None:
+def gradient_step(model: "ELUE", buffer: MultiTaskReplayBuffer, task_id: int, batch_size: int, logs: TrainLogs) -> None:
     """
     One step of eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on the meta-test task: meta-training's update
     with each network's own (fixed or trainable) belief copy; b' = b, the belief being fixed.
@@ -253,7 +270,7 @@ def gradient_step(
 
 
 def adapt(
-    model: "ELUE",
+    model: "OffPolicyAlgorithm",
     env: GymEnv,
     total_timesteps: int,
     mode: str = "belgrad",
@@ -268,13 +285,15 @@ def adapt(
     log_dir: str | None = None,
     logger: Logger | None = None,
     verbose: int = 0,
+    modes: Mapping[str, AdaptationMode] = ELUE_ADAPTATION_MODES,
+    hooks: AdaptationHooks | None = None,
 ) -> AdaptationResult:
     """
     Adapt ``model`` in place to one task of ``env`` (Algorithm 2); ``model.policy`` becomes an
     :class:`AdaptedBeliefPolicy`. Every episode's return and success is recorded under ``adapt/`` keys (with the
     mean losses of the gradient steps since the previous episode) and dumped, one row per episode.
 
-    :param model: a meta-trained ELUE model (not adapted yet)
+    :param model: a meta-trained ELUE model (not adapted yet), or another algorithm's with its ``modes`` and ``hooks``
     :param env: a MetaTaskEnv of held-out tasks (possibly wrapped) or a DummyVecEnv of one
     :param total_timesteps: environment steps on the task, the initial sampling included
     :param mode: a name of ``ELUE_ADAPTATION_MODES``: ``"inference"``, ``"nobelgrad"`` or ``"belgrad"``
@@ -290,16 +309,16 @@ def adapt(
     :param log_dir: write ``adapt_<mode>.csv`` there (SB3's CSV format)
     :param logger: an SB3 logger to record into instead (``log_dir`` and ``verbose`` are then ignored)
     :param verbose: 1 prints each episode's row
+    :param modes: the algorithm's registry of modes (default: ELUE's)
+    :param hooks: the algorithm's steps of the loop (default: ELUE's)
     :return: per-episode returns, successes, lengths and end steps
     """
-    spec = get_adaptation_mode(mode)
-    if isinstance(model.policy, AdaptedBeliefPolicy):
-        raise ValueError(
-            f"This model is already adapted (mode {model.policy.adaptation_mode!r}): adapt the meta-trained model."
-        )
+    spec = get_adaptation_mode(mode, modes)
+    hooks = hooks or ELUE_ADAPTATION_HOOKS
+    hooks.check(model)
     if total_timesteps < 1:
         raise ValueError(f"total_timesteps must be >= 1, got {total_timesteps}.")
-    gym_env = _single_env(env)  # type: ignore[arg-type]
+    gym_env = single_env(env)  # type: ignore[arg-type]
     meta = unwrap_meta_env(gym_env)
     check_spaces(model.observation_space, model.action_space, gym_env)  # type: ignore[arg-type]
     if not 0 <= task < len(meta.tasks):
@@ -322,7 +341,7 @@ def adapt(
     saved_trial_length = meta.episodes_per_task
     meta.episodes_per_task = total_timesteps + 1  # one trial: the task and the belief are kept across episodes
     episodes: dict[str, list[float]] = defaultdict(list)
-    logs: dict[str, list[float]] = defaultdict(list)
+    logs = new_train_logs()
     try:
         obs, _ = gym_env.reset(options={"task": task})
         state = None
@@ -330,8 +349,11 @@ def adapt(
         for step in range(total_timesteps):
             batched = {key: value[None] for key, value in obs.items()}
             if step == learning_starts:
-                _fix_belief(model, spec, learning_rate, batched, state)
-            action, state = model.policy.predict(batched, state=state, deterministic=deterministic)
+                hooks.end_initial_sampling(model, spec, learning_rate, batched, state)
+            episode_start = np.array([episode_length == 0])
+            action, state = model.policy.predict(
+                batched, state=state, episode_start=episode_start, deterministic=deterministic
+            )
             next_obs, reward, terminated, truncated, info = gym_env.step(action[0])
             if buffer is not None:
                 next_batched = {key: value[None] for key, value in next_obs.items()}
@@ -345,7 +367,7 @@ def adapt(
                 assert buffer is not None
                 model.policy.set_training_mode(True)
                 for _ in range(gradient_steps):
-                    gradient_step(model, buffer, task_id, batch_size, logs)
+                    hooks.gradient_step(model, buffer, task_id, batch_size, logs)
             if terminated or truncated:
                 for key, value in (("return", episode_return), ("success", float(success)), ("length", episode_length)):
                     episodes[key].append(value)
@@ -354,8 +376,8 @@ def adapt(
                 logs.clear()
                 obs, _ = gym_env.reset()
                 episode_return, episode_length, success = 0.0, 0, False
-        if not isinstance(model.policy, AdaptedBeliefPolicy):  # the run ended within the initial sampling
-            _fix_belief(model, spec, learning_rate, {key: value[None] for key, value in obs.items()}, state)
+        if learning_starts >= total_timesteps:  # the run ended within the initial sampling
+            hooks.end_initial_sampling(model, spec, learning_rate, {key: value[None] for key, value in obs.items()}, state)
     finally:
         meta.episodes_per_task = saved_trial_length
     return AdaptationResult(
@@ -392,11 +414,11 @@ def _fix_belief(
 
 def _record_episode(
     logger: Logger,
-    model: "ELUE",
+    model: "OffPolicyAlgorithm",
     mode: AdaptationMode,
     timesteps: int,
     episodes: dict[str, list[float]],
-    logs: dict[str, list[float]],
+    logs: TrainLogs,
 ) -> None:
     logger.record("adapt/mode", mode.name, exclude="stdout")
     logger.record("adapt/timesteps", timesteps)
@@ -404,8 +426,18 @@ def _record_episode(
     logger.record("adapt/episode_return", episodes["return"][-1])
     logger.record("adapt/episode_success", episodes["success"][-1])
     logger.record("adapt/episode_length", episodes["length"][-1])
-    for key, values in logs.items():
-        logger.record(f"adapt/{key}", float(np.mean(values)))
+    for key, value in mean_train_logs(logs).items():
+        logger.record(f"adapt/{key}", value)
     if isinstance(model.policy, AdaptedBeliefPolicy) and mode.train_belief:
         logger.record("adapt/belief_change", model.policy.belief_change())
     logger.dump(timesteps)
+
+
+def _check_not_adapted(model: "ELUE") -> None:
+    if isinstance(model.policy, AdaptedBeliefPolicy):
+        raise ValueError(
+            f"This model is already adapted (mode {model.policy.adaptation_mode!r}): adapt the meta-trained model."
+        )
+
+
+ELUE_ADAPTATION_HOOKS = AdaptationHooks(_check_not_adapted, _fix_belief, gradient_step)

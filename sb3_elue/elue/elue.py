@@ -12,7 +12,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.common.save_util import CheckpointMixin
 from sb3_elue.elue import adaptation, losses
@@ -32,22 +32,12 @@ SelfELUE = TypeVar("SelfELUE", bound="ELUE")
 BETA_KEYS = ("pi", "qf", "vf")
 
 
-def _flat_transitions(batch: TaskBatch) -> th.Tensor:
-    """c = (s, a, r, s') in the layout of MetaTaskEnv's ``transition`` [tasks, n, transition_dim]."""
-    return th.cat([batch.observations, batch.actions, batch.rewards, batch.next_observations], dim=-1)
-
-
 def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tensor:
     """log pi(w | s, b) with the bottleneck; log pi(a | s, b) in the SAC-entropy ablation."""
     if not use_bottleneck:
         return output.log_prob_a
     assert output.log_prob_w is not None
     return output.log_prob_w
-
-
-def _flatten(x: th.Tensor) -> th.Tensor:
-    """[tasks, n, d] -> [tasks * n, d] (explicit sizes: d may be 0 without embedding)."""
-    return x.reshape(x.shape[0] * x.shape[1], x.shape[-1])
 
 
 class ELUE(CheckpointMixin, OffPolicyAlgorithm):
@@ -301,7 +291,7 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
         tasks = self._tasks_with_data()
         if self.embedding_batch_size is not None:
             tasks = np.random.choice(tasks, size=self.embedding_batch_size)
-        context = _flat_transitions(self.replay_buffer.sample_tasks(tasks, self.max_context))
+        context = self.replay_buffer.sample_tasks(tasks, self.max_context).transitions()
         mask = self._context_mask(len(tasks), self.max_context, 1, self.max_context)
         result = embedding_loss(self.embedding, context, mask, self.kl_weight)
         self._optimize([self.embedding], result.loss)
@@ -323,11 +313,11 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
         encoder = self.embedding.encoder
         width = max(self.max_context - 1, 1)
         with th.no_grad():
-            context = _flat_transitions(self.replay_buffer.sample_tasks(tasks, width))
+            context = self.replay_buffer.sample_tasks(tasks, width).transitions()
             mask = self._context_mask(n_tasks, width, 0, self.max_context - 1)
             feature_sum, count = encoder.context_sum(context, mask)
             belief = encoder.belief(feature_sum, count)
-            next_sum = feature_sum.unsqueeze(1) + encoder.features(_flat_transitions(batch))
+            next_sum = feature_sum.unsqueeze(1) + encoder.features(batch.transitions())
             next_belief = encoder.belief(next_sum, (count + 1.0).unsqueeze(1).expand(-1, n, -1))
         return belief.unsqueeze(1).expand(-1, n, -1), next_belief
 
@@ -336,8 +326,8 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
         tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
         batch = self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
         belief, next_belief = self._training_beliefs(tasks, batch)
-        belief, next_belief = _flatten(belief), _flatten(next_belief)
-        flat = TaskBatch(*(_flatten(x) for x in batch))
+        belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
+        flat = batch.merge_tasks()
         self.update_networks(flat, NetworkBeliefs(belief, belief, belief, next_belief), logs)
         if self.embedding is not None:
             logs["belief_sigma"].append(belief[:, self.policy.latent_dim :].mean())

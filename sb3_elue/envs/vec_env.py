@@ -22,7 +22,7 @@ def unwrap_meta_env(env: gym.Env) -> MetaTaskEnv:
     return meta
 
 
-def _make_registered(env_id: str, kwargs: dict[str, Any]) -> gym.Env:
+def make_registered_env(env_id: str, kwargs: dict[str, Any]) -> gym.Env:
     """
     ``gym.make``, except that ``max_episode_steps`` reaches our factories: gym.make keeps that keyword for an outer
     TimeLimit, which can shorten a MetaTaskEnv's episodes but never lengthen them.
@@ -67,7 +67,7 @@ def make_meta_vec_env(
             worker_seed = None if seed is None else seed + rank
             kwargs = dict(split=split, seed=worker_seed, **env_kwargs)
             if isinstance(env_id_or_callable, str):
-                env = _make_registered(env_id_or_callable, kwargs)
+                env = make_registered_env(env_id_or_callable, kwargs)
             else:
                 env = env_id_or_callable(**kwargs)
             meta = unwrap_meta_env(env)

@@ -1,0 +1,373 @@
+"""Sample efficiency of ELUE, its ablations and the baselines: meta-test returns on held-out tasks against env steps.
+
+    python benchmarks/sample_efficiency.py --env sb3_elue/PointGoal-v0 --algos elue pearl rl2 noemb oracle \\
+        --steps 30000 --seeds 3 --jobs 2 --eval-every 3000 --eval-tasks 10 --out runs/sample_efficiency
+
+Each (algorithm, seed) trains in its own process. Every ``--eval-every`` env steps, and before training, each is
+scored by the same protocol on the first ``--eval-tasks`` test tasks, in order: one trial of 3 episodes per task,
+return and success of each episode (``evaluate_meta`` for ELUE / NoEmb / PEARL, ``evaluate_trials`` for RL2 and the
+Oracle), on an eval env of its own. ``nobelupdate`` is the ``elue`` run evaluated with the belief held at the prior:
+one training run serves both. Writes ``results.json`` (every curve point), ``sample_efficiency.png`` (mean and std
+over seeds, first and third episode) and ``results.md`` (the table printed at the end) to ``--out``.
+
+Hyperparameters: on PointGoal the ``*_POINT_GOAL_HYPERPARAMS`` dicts (ELUE's are ``sb3_elue.demo``'s); on other
+envs ELUE, NoEmb and ELUE-SACent use the env's entry of ``zoo_configs/elue.yml`` (its ``default`` when the id is not
+listed), PEARL ``zoo_configs/pearl.yml`` (PEARL's defaults when absent), RL2 and the Oracle their
+``*_DEFAULT_HYPERPARAMS``. Every algorithm trains on the same tasks (``env_kwargs`` of the elue.yml entry).
+"""
+
+import argparse
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+import yaml
+from stable_baselines3 import SAC
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.baselines import (
+    ORACLE_DEFAULT_HYPERPARAMS,
+    ORACLE_POINT_GOAL_HYPERPARAMS,
+    RL2_DEFAULT_HYPERPARAMS,
+    RL2_DEFAULT_N_ENVS,
+    RL2_POINT_GOAL_HYPERPARAMS,
+    RL2_POINT_GOAL_N_ENVS,
+    evaluate_trials,
+    make_oracle_vec_env,
+    make_rl2_vec_env,
+)
+from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
+from sb3_elue.demo import ENV_ID as POINT_GOAL, POINT_GOAL_HYPERPARAMS
+from sb3_elue.plots import new_figure, save_figure
+
+ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
+ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "callback")
+EPISODES_PER_TASK = 3  # the paper's first- and third-episode axes
+SACENT_COEF = 0.01  # ELUE-SACent: SAC's entropy on actions weighted as the bottleneck was (bottleneck_coef 0.01)
+TEST_SEED_OFFSET = 1000  # eval envs' seeds, away from the training workers' seed + i
+
+
+def zoo_entry(algo: str, env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """
+    Constructor arguments and ``env_kwargs`` of ``env_id``'s entry (or ``default``) in ``zoo_configs/<algo>.yml``.
+
+    :param algo: the YAML's name ("elue", "pearl")
+    :param env_id: the env id
+    :return: (hyperparameters without the zoo's own keys, env_kwargs); empty when the file does not exist
+    """
+    path = ZOO_CONFIGS / f"{algo}.yml"
+    if not path.exists():
+        return {}, {}
+    with open(path) as file:
+        entries = yaml.safe_load(file)
+    entry = dict(entries.get(env_id, entries.get("default", {})))
+    env_kwargs = dict(entry.get("env_kwargs") or {})
+    hyperparams = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS}
+    if isinstance(hyperparams.get("policy_kwargs"), str):
+        hyperparams["policy_kwargs"] = eval(hyperparams["policy_kwargs"])  # as the zoo reads it
+    return hyperparams, env_kwargs
+
+
+def task_kwargs(env_id: str) -> dict[str, Any]:
+    """The training tasks every algorithm gets: ELUE's zoo entry's ``env_kwargs`` (e.g. 20 train tasks for ML1)."""
+    return zoo_entry("elue", env_id)[1]
+
+
+def elue_hyperparams(env_id: str) -> dict[str, Any]:
+    return dict(POINT_GOAL_HYPERPARAMS) if env_id == POINT_GOAL else zoo_entry("elue", env_id)[0]
+
+
+def build_elue(env_id: str, seed: int, **overrides: Any) -> BaseAlgorithm:
+    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+    return ELUE("BeliefPolicy", env, seed=seed, **{**elue_hyperparams(env_id), **overrides})
+
+
+def build_pearl(env_id: str, seed: int) -> BaseAlgorithm:
+    from sb3_elue import PEARL  # imported here: the other algorithms run without PEARL
+
+    if env_id == POINT_GOAL:
+        from sb3_elue.pearl import PEARL_POINT_GOAL_HYPERPARAMS
+
+        hyperparams = dict(PEARL_POINT_GOAL_HYPERPARAMS)
+    else:
+        hyperparams = zoo_entry("pearl", env_id)[0]
+    return PEARL("PEARLPolicy", make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id)), seed=seed, **hyperparams)
+
+
+def build_rl2(env_id: str, seed: int) -> BaseAlgorithm:
+    from sb3_contrib import RecurrentPPO
+
+    point = env_id == POINT_GOAL
+    hyperparams = RL2_POINT_GOAL_HYPERPARAMS if point else RL2_DEFAULT_HYPERPARAMS
+    n_envs = RL2_POINT_GOAL_N_ENVS if point else RL2_DEFAULT_N_ENVS
+    env = make_rl2_vec_env(env_id, n_envs=n_envs, seed=seed, **task_kwargs(env_id))
+    return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **hyperparams)
+
+
+def build_oracle(env_id: str, seed: int) -> BaseAlgorithm:
+    hyperparams = ORACLE_POINT_GOAL_HYPERPARAMS if env_id == POINT_GOAL else ORACLE_DEFAULT_HYPERPARAMS
+    return SAC("MlpPolicy", make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id)), seed=seed, **hyperparams)
+
+
+Evaluator = Callable[[Any, Any, int], MetaEvaluation]  # (model, eval env, n_tasks) -> MetaEvaluation
+
+
+def _meta_test_env(env_id: str, seed: int) -> Any:
+    return make_meta_vec_env(env_id, split="test", seed=seed)
+
+
+@dataclass(frozen=True)
+class Algo:
+    """
+    One curve of the benchmark.
+
+    :param label: legend and table name
+    :param run: the training run it is evaluated on (algorithms with the same run share it)
+    :param build: (env id, seed) -> an untrained model
+    :param make_eval_env: (env id, seed) -> an env of held-out tasks
+    :param evaluate: (model, eval env, n_tasks) -> MetaEvaluation, the shared protocol
+    """
+
+    label: str
+    run: str
+    build: Callable[[str, int], BaseAlgorithm]
+    make_eval_env: Callable[[str, int], Any]
+    evaluate: Evaluator
+
+
+def _evaluate_online(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
+    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK)
+
+
+def _evaluate_prior(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
+    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK, belief="prior")
+
+
+def _evaluate_trials(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
+    return evaluate_trials(model, env, n_tasks, EPISODES_PER_TASK)
+
+
+ALGOS: dict[str, Algo] = {
+    "elue": Algo("ELUE", "elue", build_elue, _meta_test_env, _evaluate_online),
+    "nobelupdate": Algo("NoBelUpdate", "elue", build_elue, _meta_test_env, _evaluate_prior),
+    "noemb": Algo(
+        "NoEmb", "noemb", lambda env_id, seed: build_elue(env_id, seed, use_embedding=False), _meta_test_env, _evaluate_online
+    ),
+    "elue-sacent": Algo(
+        "ELUE-SACent",
+        "elue-sacent",
+        lambda env_id, seed: build_elue(env_id, seed, ent_coef=SACENT_COEF),
+        _meta_test_env,
+        _evaluate_online,
+    ),
+    "pearl": Algo("PEARL", "pearl", build_pearl, _meta_test_env, _evaluate_online),
+    "rl2": Algo(
+        "RL2",
+        "rl2",
+        build_rl2,
+        lambda env_id, seed: make_rl2_vec_env(env_id, n_envs=1, split="test", seed=seed),
+        _evaluate_trials,
+    ),
+    "oracle": Algo(
+        "Oracle",
+        "oracle",
+        build_oracle,
+        lambda env_id, seed: make_oracle_vec_env(env_id, split="test", seed=seed),
+        _evaluate_trials,
+    ),
+}
+
+
+class CurveCallback(BaseCallback):
+    """
+    Every ``eval_every`` env steps (all training envs together), score the model for each of ``algos`` on its own
+    eval env; evaluation only calls ``predict`` with its own state, so training's env and belief are untouched.
+
+    :param env_id: the env id
+    :param algos: names in ``ALGOS`` that share this training run
+    :param eval_every: env steps between evaluations
+    :param eval_tasks: held-out tasks per evaluation
+    :param seed: seed of the eval envs
+    :param steps: the run's budget: training stops there, also mid-rollout for on-policy algorithms (whose last partial
+        rollout is then not trained on), and every curve ends at the same step count
+    """
+
+    def __init__(self, env_id: str, algos: list[str], eval_every: int, eval_tasks: int, seed: int, steps: int):
+        super().__init__()
+        self.steps = steps
+        self.eval_envs = {name: ALGOS[name].make_eval_env(env_id, seed) for name in algos}
+        self.eval_every = eval_every
+        self.eval_tasks = eval_tasks
+        self.curves: dict[str, list[dict[str, Any]]] = {name: [] for name in algos}
+        self.eval_seconds = 0.0
+        self._next = eval_every
+
+    def record(self, model: Any, steps: int) -> None:
+        """Evaluate ``model`` now and store the point under ``steps`` (the milestone, the same for every seed)."""
+        start = time.perf_counter()
+        for name, env in self.eval_envs.items():
+            evaluation = ALGOS[name].evaluate(model, env, self.eval_tasks)
+            self.curves[name].append({"steps": steps, "num_timesteps": model.num_timesteps, **evaluation.as_dict()})
+        self.eval_seconds += time.perf_counter() - start
+
+    def _on_step(self) -> bool:
+        while self.num_timesteps >= self._next and self._next <= self.steps:
+            self.record(self.model, self._next)
+            self._next += self.eval_every
+        return self.num_timesteps < self.steps
+
+
+def run_training(env_id: str, run: str, algos: list[str], seed: int, steps: int, eval_every: int, eval_tasks: int) -> dict:
+    """One training run (in a worker process) with its curve per algorithm evaluated on it."""
+    th.set_num_threads(1)
+    model = ALGOS[run].build(env_id, seed)
+    callback = CurveCallback(env_id, algos, eval_every, eval_tasks, seed + TEST_SEED_OFFSET, steps)
+    callback.record(model, 0)
+    start, eval_before = time.perf_counter(), callback.eval_seconds
+    model.learn(steps, callback=callback)
+    train_seconds = time.perf_counter() - start - (callback.eval_seconds - eval_before)  # evaluations excluded
+    if callback.curves[algos[0]][-1]["steps"] < steps:
+        callback.record(model, steps)
+    return {
+        name: {"seed": seed, "run": run, "train_seconds": train_seconds, "eval_seconds": callback.eval_seconds, "curve": curve}
+        for name, curve in callback.curves.items()
+    }
+
+
+class RandomAgent:
+    """Uniform random actions, for the normalised score's lower reference."""
+
+    def __init__(self, action_space: Any, seed: int):
+        self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None, deterministic: bool = False):
+        return np.stack([self.action_space.sample()]), state
+
+
+def random_reference(env_id: str, eval_tasks: int, seed: int) -> list[float]:
+    """Mean return per episode index of uniform random actions on the held-out tasks."""
+    env = _meta_test_env(env_id, seed)
+    return evaluate_meta(RandomAgent(env.action_space, seed), env, eval_tasks, EPISODES_PER_TASK).mean.tolist()
+
+
+def _final(runs: list[dict], key: str, episode: int) -> np.ndarray:
+    return np.array([run["curve"][-1][key][episode] for run in runs])
+
+
+def normalised_score(value: float, random: float, oracle: float) -> float:
+    """``(R - R_random) / (R_oracle - R_random)``: 0 for random actions, 1 for the Oracle, whatever the reward's sign."""
+    return (value - random) / (oracle - random) if oracle != random else float("nan")
+
+
+def markdown_table(results: dict) -> str:
+    """Final first- and third-episode return and success (mean +/- std over seeds), score against the Oracle, time."""
+    algos, random = results["algos"], results["random"]
+    oracle = algos.get("oracle")
+    lines = [
+        f"{results['env']}, {results['steps']} env steps, {len(results['seeds'])} seeds, {results['eval_tasks']} held-out "
+        "tasks x 3 episodes; score = (R - R_random) / (R_oracle - R_random) on the episode's final returns.",
+        "",
+        "| algo | first-episode return | third-episode return | success ep. 1 / ep. 3 | score ep. 1 / ep. 3 | train s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, entry in algos.items():
+        runs = entry["runs"]
+        first, third = _final(runs, "mean", 0), _final(runs, "mean", 2)
+        success = f"{_final(runs, 'success_rate', 0).mean():.2f} / {_final(runs, 'success_rate', 2).mean():.2f}"
+        score = "n/a"
+        if oracle is not None:
+            scores = [
+                normalised_score(values.mean(), random[e], _final(oracle["runs"], "mean", e).mean())
+                for e, values in ((0, first), (2, third))
+            ]
+            score = f"{scores[0]:.2f} / {scores[1]:.2f}"
+        seconds = np.mean([run["train_seconds"] for run in runs])
+        shared = f" (the {runs[0]['run']} run)" if runs[0]["run"] != name else ""
+        lines.append(
+            f"| {entry['label']} | {first.mean():.2f} +/- {first.std():.2f} | {third.mean():.2f} +/- {third.std():.2f} "
+            f"| {success} | {score} | {seconds:.0f}{shared} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def plot(results: dict, path: str | os.PathLike) -> None:
+    """First- and third-episode return against env steps, mean and one std over seeds, one line per algorithm."""
+    figure, axes = new_figure(2)
+    for ax, (episode, title) in zip(axes, ((0, "first episode"), (2, "third episode")), strict=True):
+        for entry in results["algos"].values():
+            steps = np.array([point["steps"] for point in entry["runs"][0]["curve"]])
+            values = np.array([[point["mean"][episode] for point in run["curve"]] for run in entry["runs"]])
+            mean, std = values.mean(axis=0), values.std(axis=0)
+            (line,) = ax.plot(steps, mean, label=entry["label"])
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+        ax.axhline(results["random"][episode], color="grey", linestyle=":", label="random")
+        ax.set(title=title, xlabel="meta-training steps", ylabel="meta-test return")
+        ax.legend(fontsize="small")
+    figure.suptitle(f"{results['env']}: held-out tasks, mean and std over {len(results['seeds'])} seed(s)")
+    save_figure(figure, path)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default=POINT_GOAL, help="a registered task family")
+    parser.add_argument("--algos", nargs="+", default=["elue", "pearl", "rl2", "noemb", "oracle"], choices=sorted(ALGOS))
+    parser.add_argument("--steps", type=int, default=30_000, help="env steps of meta-training per run")
+    parser.add_argument("--seeds", type=int, default=3, help="seeds 0..S-1 per algorithm")
+    parser.add_argument("--jobs", type=int, default=2, help="training runs in parallel processes")
+    parser.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations (default: steps / 10)")
+    parser.add_argument("--eval-tasks", type=int, default=10, help="held-out tasks per evaluation")
+    parser.add_argument("--out", default="runs/sample_efficiency", help="folder of the three outputs")
+    args = parser.parse_args(argv)
+    eval_every = args.eval_every or max(1, args.steps // 10)
+
+    runs: dict[str, list[str]] = {}  # training run -> the algorithms evaluated on it
+    for name in dict.fromkeys(args.algos):
+        runs.setdefault(ALGOS[name].run, []).append(name)
+    jobs = [(run, algos, seed) for run, algos in runs.items() for seed in range(args.seeds)]
+    start = time.perf_counter()
+    # spawn: fresh workers, no forked torch / OpenMP state
+    with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [
+            pool.submit(run_training, args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks)
+            for run, algos, seed in jobs
+        ]
+        outcomes = [future.result() for future in futures]
+    results: dict[str, Any] = {
+        "env": args.env,
+        "steps": args.steps,
+        "seeds": list(range(args.seeds)),
+        "eval_every": eval_every,
+        "eval_tasks": args.eval_tasks,
+        "episodes_per_task": EPISODES_PER_TASK,
+        "wall_seconds": time.perf_counter() - start,
+        "random": random_reference(args.env, args.eval_tasks, TEST_SEED_OFFSET),
+        "algos": {
+            name: {"label": ALGOS[name].label, "runs": [outcome[name] for outcome in outcomes if name in outcome]}
+            for name in dict.fromkeys(args.algos)
+        },
+    }
+    os.makedirs(args.out, exist_ok=True)
+    with open(os.path.join(args.out, "results.json"), "w") as file:
+        json.dump(results, file, indent=1)
+    plot(results, os.path.join(args.out, "sample_efficiency.png"))
+    table = markdown_table(results)
+    with open(os.path.join(args.out, "results.md"), "w") as file:
+        file.write(table)
+    print(table)
+    print(f"wall time {results['wall_seconds']:.0f} s; wrote results.json, sample_efficiency.png, results.md to {args.out}")
+    return results
+
+
+if __name__ == "__main__":
+    main()

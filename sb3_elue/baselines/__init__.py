@@ -1,0 +1,37 @@
+"""Baselines of the benchmarks: RL2 (sb3-contrib's RecurrentPPO over trials) and the Oracle (SAC, task observed)."""
+
+from sb3_elue.baselines.evaluation import evaluate_trials
+from sb3_elue.baselines.oracle import (
+    ORACLE_DEFAULT_HYPERPARAMS,
+    ORACLE_POINT_GOAL_HYPERPARAMS,
+    TASK_VECTORS,
+    TaskObservedEnv,
+    TaskVector,
+    make_oracle_vec_env,
+)
+from sb3_elue.baselines.rl2 import (
+    RL2_DEFAULT_HYPERPARAMS,
+    RL2_DEFAULT_N_ENVS,
+    RL2_POINT_GOAL_HYPERPARAMS,
+    RL2_POINT_GOAL_N_ENVS,
+    TrialEnv,
+    make_rl2_vec_env,
+)
+from sb3_elue.baselines.vec_env import make_wrapped_vec_env
+
+__all__ = [
+    "ORACLE_DEFAULT_HYPERPARAMS",
+    "ORACLE_POINT_GOAL_HYPERPARAMS",
+    "RL2_DEFAULT_HYPERPARAMS",
+    "RL2_DEFAULT_N_ENVS",
+    "RL2_POINT_GOAL_HYPERPARAMS",
+    "RL2_POINT_GOAL_N_ENVS",
+    "TASK_VECTORS",
+    "TaskObservedEnv",
+    "TaskVector",
+    "TrialEnv",
+    "evaluate_trials",
+    "make_oracle_vec_env",
+    "make_rl2_vec_env",
+    "make_wrapped_vec_env",
+]

@@ -1,0 +1,331 @@
+"""PEARL (Rakelly et al. 2019, "Efficient Off-Policy Meta-RL via Probabilistic Context Variables"), the baseline."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+
+from sb3_elue.common.buffers import TaskBatch
+from sb3_elue.common.save_util import CheckpointMixin
+from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
+from sb3_elue.elue import losses
+from sb3_elue.elue.adaptation import AdaptationResult, adapt
+from sb3_elue.elue.embedding import kl_to_standard_normal
+from sb3_elue.elue.policies import BeliefActor, BeliefCritic, check_meta_observation_space
+from sb3_elue.pearl.adaptation import PEARL_ADAPTATION_HOOKS, PEARL_ADAPTATION_MODES
+from sb3_elue.pearl.buffers import PEARLReplayBuffer
+from sb3_elue.pearl.encoder import ProductOfGaussiansEncoder, sample_z
+from sb3_elue.pearl.policies import PEARLPolicy
+
+SelfPEARL = TypeVar("SelfPEARL", bound="PEARL")
+
+
+class PEARL(CheckpointMixin, OffPolicyAlgorithm):
+    """
+    PEARL: a product-of-Gaussians posterior q(z | c) over a task variable z inferred from transitions, and SAC (v1,
+    with a V network, as PEARL) on (s, z). The encoder is trained only through the Q loss, plus
+    ``kl_weight`` * KL(q(z | c) || N(0, I)); z is sampled from the posterior of a context drawn from each task's
+    recent data (``context_buffer_size``); the actor and V see z detached. Data is collected with z from the prior
+    in the first episode of each trial and from the posterior of the trial's context so far afterwards, z drawn at
+    each episode start and held within the episode.
+
+    Paper: Rakelly, Zhou, Quillen, Finn, Levine, "Efficient Off-Policy Meta-Reinforcement Learning via Probabilistic
+    Context Variables", ICML 2019. Defaults follow its public configuration where they fit (docs/algorithm.md,
+    section "PEARL").
+
+    :param policy: the policy model ("PEARLPolicy")
+    :param env: a task-sampling env (``sb3_elue.make_meta_vec_env`` or a registered ``sb3_elue/<name>`` id)
+    :param learning_rate: learning rate of every optimizer (actor, critics, encoder); may be a schedule
+    :param buffer_size: capacity of EACH task's RL replay ring
+    :param learning_starts: environment steps collected (random actions) before any gradient step
+    :param batch_size: RL transitions per gradient step, over all tasks of the meta-batch
+    :param tau: Polyak coefficient of the target V network
+    :param gamma: discount factor
+    :param train_freq: update the model every ``train_freq`` steps (or ``(n, "episode")``)
+    :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps)
+    :param action_noise: optional action noise, as in SB3's SAC
+    :param replay_buffer_class: must be (a subclass of) ``PEARLReplayBuffer``
+    :param replay_buffer_kwargs: keyword arguments of the replay buffer (``context_buffer_size`` is set from the
+        argument of that name)
+    :param optimize_memory_usage: not supported (must be False)
+    :param meta_batch_size: tasks per gradient step (sampled with replacement among tasks with data, as PEARL);
+        each gets ``batch_size // meta_batch_size`` RL transitions and one context
+    :param context_size: transitions in each task's context (PEARL's ``embedding_batch_size``)
+    :param context_buffer_size: capacity of each task's recent-data ring the contexts are sampled from
+    :param kl_weight: weight of KL(q(z|c) || N(0, I)), summed over the meta-batch's tasks as PEARL (its kl_lambda)
+    :param reward_scale: rewards are multiplied by this in the Q target (PEARL's entropy weight is 1 / reward_scale)
+    :param stats_window_size: window of the rollout logging
+    :param tensorboard_log: tensorboard log folder
+    :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``activation_fn``, ``latent_dim``,
+        ``encoder_arch``, ...)
+    :param verbose: verbosity
+    :param seed: random seed
+    :param device: "cpu", "cuda" or "auto"
+    :param _init_setup_model: build the networks at creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"PEARLPolicy": PEARLPolicy}
+    policy: PEARLPolicy
+    replay_buffer: PEARLReplayBuffer
+    actor: BeliefActor
+    critic: BeliefCritic
+    encoder: ProductOfGaussiansEncoder
+
+    def __init__(
+        self,
+        policy: str | type[PEARLPolicy] = "PEARLPolicy",
+        env: GymEnv | str | None = None,
+        learning_rate: float | Schedule = 3e-4,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 1000,
+        batch_size: int = 256,
+        tau: float = 0.005,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        meta_batch_size: int = 16,
+        context_size: int = 64,
+        context_buffer_size: int = 400,
+        kl_weight: float = 0.1,
+        reward_scale: float = 5.0,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ):
+        if context_size < 1 or context_buffer_size < 1:
+            raise ValueError(f"context_size ({context_size}) and context_buffer_size ({context_buffer_size}) must be >= 1.")
+        if meta_batch_size < 1 or batch_size < meta_batch_size or batch_size % meta_batch_size != 0:
+            raise ValueError(
+                f"batch_size ({batch_size}) must be a positive multiple of meta_batch_size ({meta_batch_size}): "
+                "each task of the meta-batch gets batch_size // meta_batch_size transitions."
+            )
+        if replay_buffer_class is not None and not issubclass(replay_buffer_class, PEARLReplayBuffer):
+            raise TypeError(
+                f"PEARL needs a PEARLReplayBuffer (per-task rings and a recent-data ring), got {replay_buffer_class.__name__}."
+            )
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class=replay_buffer_class or PEARLReplayBuffer,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.meta_batch_size = meta_batch_size
+        self.context_size = context_size
+        self.context_buffer_size = context_buffer_size
+        self.kl_weight = kl_weight
+        self.reward_scale = reward_scale
+        self._posterior_state: tuple[np.ndarray, ...] | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ----------------------------------------------------------------- setup
+    def _setup_model(self) -> None:
+        if self.observation_space is not None:
+            check_meta_observation_space(self.observation_space)
+        self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "context_buffer_size": self.context_buffer_size}
+        super()._setup_model()
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
+        self.encoder = self.policy.encoder
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "actor", "critic", "encoder", "_posterior_state"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "actor.optimizer", "critic.optimizer", "encoder.optimizer"], []
+
+    # ------------------------------------------------------------ collection
+    def _setup_learn(
+        self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True, *args, **kwargs
+    ):
+        if reset_num_timesteps or self._last_obs is None:
+            self._posterior_state = None  # the env is reset: every env starts a new task
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kwargs)
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        As SB3's, but the posterior state is carried from step to step (also during warm-up, so it is complete) and
+        z is drawn at each episode start.
+        """
+        assert self._last_obs is not None, "self._last_obs was not set"
+        policy_action, self._posterior_state = self.policy.predict(
+            self._last_obs, state=self._posterior_state, episode_start=self._last_episode_starts, deterministic=False
+        )
+        if self.num_timesteps < learning_starts:
+            unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
+        else:
+            unscaled_action = policy_action
+        scaled_action = self.policy.scale_action(unscaled_action)
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        # OffPolicyAlgorithm never updates it: the next observation starts an episode where this step ended one.
+        self._last_episode_starts = dones
+
+    # -------------------------------------------------------------- training
+    def update_networks(self, batch: TaskBatch, z: th.Tensor, kl_loss: th.Tensor | None, logs: TrainLogs) -> None:
+        """
+        One gradient step of SAC v1 on (s, z) over flat transitions [n, ...]: the update of meta-training and, with
+        the encoder frozen (``kl_loss`` None, z without gradient), of ``"pearlgrad"`` adaptation.
+
+        :param batch: flat transitions
+        :param z: the task variable of each transition [n, latent_dim]; with gradient into the encoder in
+            meta-training, which the Q loss alone then trains (with ``kl_loss``)
+        :param kl_loss: the weighted KL term of the encoder, or None to leave the encoder as it is
+        :param logs: lists of logged values, appended to
+        """
+        obs, actions, next_obs, rewards, dones = batch
+        z_detached = z.detach()  # pi and V see z detached (PEARL: the encoder gets gradients from Q only)
+        pi = self.actor(obs, z_detached)
+        with th.no_grad():
+            next_v, _ = self.policy.vf_target(next_obs, z_detached, sample=False)
+            target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)
+        q_values, _ = self.critic.q_values(obs, z, actions, sample=False)
+        v_value, _ = self.critic.v_net(obs, z_detached, sample=False)
+        q_loss = losses.q_critic_loss(q_values, target_q, [None] * len(q_values), 0.0)
+        # min Q at the new actions serves both V_hat (detached) and the actor loss (dQ/da only: Q's weights frozen)
+        self.critic.requires_grad_(False)
+        min_q_pi = self.critic.min_q(obs, z_detached, pi.actions)
+        self.critic.requires_grad_(True)
+        target_v = losses.v_target(min_q_pi.detach(), pi.log_prob_a.detach(), 1.0)
+        v_loss = losses.v_critic_loss(v_value, target_v, None, 0.0)
+        actor_loss = losses.actor_loss(pi.log_prob_a, min_q_pi, 1.0)
+
+        loss = q_loss + v_loss + actor_loss
+        modules: list[th.nn.Module] = [self.critic, self.actor]
+        if kl_loss is not None:
+            loss = loss + kl_loss
+            modules.append(self.encoder)
+        optimizers: list[th.optim.Optimizer] = [module.optimizer for module in modules]  # type: ignore[misc]
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        # The losses share no parameters except phi (Q loss and KL), so one backward gives each its own gradients.
+        loss.backward()
+        for optimizer in optimizers:
+            optimizer.step()
+        with th.no_grad():
+            sources, targets = self.policy.polyak_pairs()
+            th._foreach_lerp_(targets, sources, self.tau)
+
+        logs["actor_loss"].append(actor_loss.detach())
+        logs["q_loss"].append(q_loss.detach())
+        logs["v_loss"].append(v_loss.detach())
+        logs["log_prob_pi"].append(pi.log_prob_a.detach().mean())
+
+    def _tasks_with_data(self) -> np.ndarray:
+        tasks = self.replay_buffer.task_ids()
+        if len(tasks) == 0:
+            raise RuntimeError("PEARL.train() was called with an empty replay buffer: collect data first (learning_starts).")
+        return tasks
+
+    def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
+        """One meta-batch: a context per task from its recent data, z ~ q(z | c), the SAC losses and the KL."""
+        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
+        batch = self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
+        context = self.replay_buffer.sample_context(tasks, self.context_size).transitions()
+        mean, variance = self.encoder.context_posterior(context)
+        z = sample_z(mean, variance)  # one z per task, shared by its transitions
+        kl = kl_to_standard_normal(mean, variance.sqrt()).sum()
+        n = batch.rewards.shape[1]
+        flat_z = z.unsqueeze(1).expand(-1, n, -1).reshape(len(tasks) * n, -1)
+        self.update_networks(batch.merge_tasks(), flat_z, self.kl_weight * kl, logs)
+        logs["kl"].append(kl.detach())
+        logs["z_variance"].append(variance.detach().mean())
+
+    def train(self, gradient_steps: int, batch_size: int = 256) -> None:
+        """PEARL's meta-training steps (its ``_take_step``), ``gradient_steps`` meta-batches."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.encoder.optimizer])
+        logs = new_train_logs()
+        for _ in range(gradient_steps):
+            self._rl_step(logs, batch_size)
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, value in mean_train_logs(logs).items():
+            self.logger.record(f"train/{key}", value)
+
+    def learn(
+        self: SelfPEARL,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "PEARL",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfPEARL:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def adapt(self, env: GymEnv, total_timesteps: int, mode: str = "pearlorg", **kwargs: Any) -> AdaptationResult:
+        """
+        Meta-test on one held-out task (one trial of ``total_timesteps`` steps): the posterior is updated from every
+        transition and z drawn from it at each episode start (the first episode's from the prior). ``"pearlorg"`` is
+        PEARL's own meta-test; ``"pearlgrad"`` also fine-tunes pi, Q and V on the task's data after
+        ``learning_starts`` steps, the encoder frozen (the ELUE paper's appendix). The model is adapted in place.
+
+        :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
+        :param total_timesteps: environment steps on the task
+        :param mode: ``"pearlorg"`` or ``"pearlgrad"`` (case-insensitive)
+        :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
+            ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
+            ``sb3_elue.elue.adaptation.adapt``
+        :return: per-episode returns and successes
+        """
+        return adapt(
+            self, env, total_timesteps, mode=mode, modes=PEARL_ADAPTATION_MODES, hooks=PEARL_ADAPTATION_HOOKS, **kwargs
+        )

@@ -40,7 +40,7 @@ def timed(fn: Callable, totals: dict[str, float], key: str, device: th.device, c
     return wrapper
 
 
-def mflop_per_update(model, batch_size: int, steps: int = 10) -> float:
+def mflop_per_update(model, batch_size: int, steps: int = 50) -> float:
     """Floating-point operations of ``steps`` updates counted by torch (matmuls), per update, in millions."""
     counter = FlopCounterMode(display=False)
     with counter:

@@ -6,8 +6,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_elue.common.evaluation import MetaEvaluation, single_env
-from sb3_elue.envs.vec_env import unwrap_meta_env
+from sb3_elue.common.evaluation import MetaEvaluation, meta_test_trials
 
 
 def evaluate_trials(
@@ -32,17 +31,9 @@ def evaluate_trials(
     :param episodes_per_task: episodes per trial
     :param deterministic: deterministic actions
     """
-    gym_env = single_env(env)
-    meta = unwrap_meta_env(gym_env)
-    n_tasks = len(meta.tasks) if n_tasks is None else n_tasks
-    if not 1 <= n_tasks <= len(meta.tasks):
-        raise ValueError(f"n_tasks must be in [1, {len(meta.tasks)}] for this split, got {n_tasks}.")
-
-    returns = np.zeros((n_tasks, episodes_per_task))
-    successes = np.zeros((n_tasks, episodes_per_task))
-    saved_trial_length = meta.episodes_per_task
-    meta.episodes_per_task = episodes_per_task  # one trial per task, however the env was built
-    try:
+    with meta_test_trials(env, n_tasks, episodes_per_task) as (gym_env, meta, n_tasks):
+        returns = np.zeros((n_tasks, episodes_per_task))
+        successes = np.zeros((n_tasks, episodes_per_task))
         for task in range(n_tasks):
             obs, _ = gym_env.reset(options={"task": task})
             state, episode_start = None, np.ones(1, dtype=bool)
@@ -57,6 +48,4 @@ def evaluate_trials(
                     if episode + 1 >= episodes_per_task:
                         break
                     obs, _ = gym_env.reset()
-    finally:
-        meta.episodes_per_task = saved_trial_length
     return MetaEvaluation(returns, successes, [meta.task_ids[t] for t in range(n_tasks)])

@@ -4,7 +4,8 @@ Meta-World's own protocol (``metaworld.evaluation.metalearning_evaluation``).
 """
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -15,7 +16,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_elue.common.belief import update_belief_state
 from sb3_elue.elue.policies import prior_observation
-from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY
+from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, MetaTaskEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 BeliefMode = Literal["online", "prior"]
@@ -82,6 +83,31 @@ def warn_if_train_split(env: gym.Env, caller: str) -> None:
         )
 
 
+@contextmanager
+def meta_test_trials(
+    env: gym.Env | VecEnv, n_tasks: int | None, episodes_per_task: int
+) -> Iterator[tuple[gym.Env, MetaTaskEnv, int]]:
+    """
+    The protocol's set-up: the env to drive, its MetaTaskEnv and the number of tasks to score (checked against the
+    split), with one trial of ``episodes_per_task`` episodes per task until the block ends, however the env was built.
+
+    :param env: a MetaTaskEnv (possibly wrapped) or a DummyVecEnv of one
+    :param n_tasks: tasks to evaluate (None: every task of the split)
+    :param episodes_per_task: episodes per trial
+    """
+    gym_env = single_env(env)
+    meta = unwrap_meta_env(gym_env)
+    n_tasks = len(meta.tasks) if n_tasks is None else n_tasks
+    if not 1 <= n_tasks <= len(meta.tasks):
+        raise ValueError(f"n_tasks must be in [1, {len(meta.tasks)}] for this split, got {n_tasks}.")
+    saved_trial_length = meta.episodes_per_task
+    meta.episodes_per_task = episodes_per_task
+    try:
+        yield gym_env, meta, n_tasks
+    finally:
+        meta.episodes_per_task = saved_trial_length
+
+
 def evaluate_meta(
     model: Any,
     env: gym.Env | VecEnv,
@@ -106,17 +132,9 @@ def evaluate_meta(
     """
     if belief not in ("online", "prior"):
         raise ValueError(f"belief must be 'online' or 'prior', got {belief!r}.")
-    gym_env = single_env(env)
-    meta = unwrap_meta_env(gym_env)
-    n_tasks = len(meta.tasks) if n_tasks is None else n_tasks
-    if not 1 <= n_tasks <= len(meta.tasks):
-        raise ValueError(f"n_tasks must be in [1, {len(meta.tasks)}] for this split, got {n_tasks}.")
-
-    returns = np.zeros((n_tasks, episodes_per_task))
-    successes = np.zeros((n_tasks, episodes_per_task))
-    saved_trial_length = meta.episodes_per_task
-    meta.episodes_per_task = episodes_per_task  # one trial per task, however the env was built
-    try:
+    with meta_test_trials(env, n_tasks, episodes_per_task) as (gym_env, meta, n_tasks):
+        returns = np.zeros((n_tasks, episodes_per_task))
+        successes = np.zeros((n_tasks, episodes_per_task))
         for task in range(n_tasks):
             state = None
             obs, _ = gym_env.reset(options={"task": task})
@@ -140,8 +158,6 @@ def evaluate_meta(
                     success = success or bool(info.get("is_success", False))
                     done = terminated or truncated
                 successes[task, episode] = float(success)
-    finally:
-        meta.episodes_per_task = saved_trial_length
     return MetaEvaluation(returns, successes, [meta.task_ids[t] for t in range(n_tasks)])
 
 

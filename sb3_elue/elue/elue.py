@@ -7,14 +7,13 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
-from sb3_elue.common.save_util import CheckpointMixin
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.elue import adaptation, losses
 from sb3_elue.elue.adaptation import AdaptationResult
 from sb3_elue.elue.embedding import EmbeddingModel, embedding_loss
@@ -40,7 +39,7 @@ def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tenso
     return output.log_prob_w
 
 
-class ELUE(CheckpointMixin, OffPolicyAlgorithm):
+class ELUE(MetaOffPolicyAlgorithm):
     """
     ELUE: off-policy meta-RL with a permutation-invariant task embedding, trained as a conditional VAE on
     transitions sampled from each task's replay buffer (policy-independent), and belief-conditional actor, Q and V
@@ -133,11 +132,7 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
     ):
         if max_context < 1:
             raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
-        if meta_batch_size < 1 or batch_size < meta_batch_size or batch_size % meta_batch_size != 0:
-            raise ValueError(
-                f"batch_size ({batch_size}) must be a positive multiple of meta_batch_size ({meta_batch_size}): "
-                "each task of the meta-batch gets batch_size // meta_batch_size transitions."
-            )
+        check_meta_batch(batch_size, meta_batch_size)
         if embedding_train_freq < 1:
             raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")
         if replay_buffer_class is not None and not issubclass(replay_buffer_class, MultiTaskReplayBuffer):
@@ -179,7 +174,6 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
         self.use_embedding = use_embedding
         self.max_grad_norm = max_grad_norm
         self._n_embedding_updates = 0
-        self._belief_state: tuple[np.ndarray, ...] | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -227,7 +221,6 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
             "actor",
             "critic",
             "embedding",
-            "_belief_state",
             "_vf_params",
             "_vf_target_params",
         ]
@@ -237,29 +230,6 @@ class ELUE(CheckpointMixin, OffPolicyAlgorithm):
         if self.use_embedding:
             state_dicts.append("embedding.optimizer")
         return state_dicts, []
-
-    # ------------------------------------------------------------ collection
-    def _setup_learn(
-        self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True, *args, **kwargs
-    ):
-        if reset_num_timesteps or self._last_obs is None:
-            self._belief_state = None  # the env is reset: every env starts a new task
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kwargs)
-
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """As SB3's, but the belief state is carried from step to step (also during warm-up, so it is complete)."""
-        assert self._last_obs is not None, "self._last_obs was not set"
-        policy_action, self._belief_state = self.policy.predict(self._last_obs, state=self._belief_state, deterministic=False)
-        if self.num_timesteps < learning_starts:
-            unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
-        else:
-            unscaled_action = policy_action
-        scaled_action = self.policy.scale_action(unscaled_action)
-        if action_noise is not None:
-            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
-        return self.policy.unscale_action(scaled_action), scaled_action
 
     # -------------------------------------------------------------- training
     def _optimize(self, modules: list[th.nn.Module], loss: th.Tensor) -> None:

@@ -7,12 +7,11 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
-from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_elue.common.buffers import TaskBatch
-from sb3_elue.common.save_util import CheckpointMixin
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.elue import losses
 from sb3_elue.elue.adaptation import AdaptationResult, adapt
@@ -26,7 +25,7 @@ from sb3_elue.pearl.policies import PEARLPolicy
 SelfPEARL = TypeVar("SelfPEARL", bound="PEARL")
 
 
-class PEARL(CheckpointMixin, OffPolicyAlgorithm):
+class PEARL(MetaOffPolicyAlgorithm):
     """
     PEARL: a product-of-Gaussians posterior q(z | c) over a task variable z inferred from transitions, and SAC (v1,
     with a V network, as PEARL) on (s, z). The encoder is trained only through the Q loss, plus
@@ -108,11 +107,7 @@ class PEARL(CheckpointMixin, OffPolicyAlgorithm):
     ):
         if context_size < 1 or context_buffer_size < 1:
             raise ValueError(f"context_size ({context_size}) and context_buffer_size ({context_buffer_size}) must be >= 1.")
-        if meta_batch_size < 1 or batch_size < meta_batch_size or batch_size % meta_batch_size != 0:
-            raise ValueError(
-                f"batch_size ({batch_size}) must be a positive multiple of meta_batch_size ({meta_batch_size}): "
-                "each task of the meta-batch gets batch_size // meta_batch_size transitions."
-            )
+        check_meta_batch(batch_size, meta_batch_size)
         if replay_buffer_class is not None and not issubclass(replay_buffer_class, PEARLReplayBuffer):
             raise TypeError(
                 f"PEARL needs a PEARLReplayBuffer (per-task rings and a recent-data ring), got {replay_buffer_class.__name__}."
@@ -147,7 +142,6 @@ class PEARL(CheckpointMixin, OffPolicyAlgorithm):
         self.context_buffer_size = context_buffer_size
         self.kl_weight = kl_weight
         self.reward_scale = reward_scale
-        self._posterior_state: tuple[np.ndarray, ...] | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -165,51 +159,10 @@ class PEARL(CheckpointMixin, OffPolicyAlgorithm):
         self.encoder = self.policy.encoder
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor", "critic", "encoder", "_posterior_state"]
+        return [*super()._excluded_save_params(), "actor", "critic", "encoder"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "actor.optimizer", "critic.optimizer", "encoder.optimizer"], []
-
-    # ------------------------------------------------------------ collection
-    def _setup_learn(
-        self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True, *args, **kwargs
-    ):
-        if reset_num_timesteps or self._last_obs is None:
-            self._posterior_state = None  # the env is reset: every env starts a new task
-        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, *args, **kwargs)
-
-    def _sample_action(
-        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """
-        As SB3's, but the posterior state is carried from step to step (also during warm-up, so it is complete) and
-        z is drawn at each episode start.
-        """
-        assert self._last_obs is not None, "self._last_obs was not set"
-        policy_action, self._posterior_state = self.policy.predict(
-            self._last_obs, state=self._posterior_state, episode_start=self._last_episode_starts, deterministic=False
-        )
-        if self.num_timesteps < learning_starts:
-            unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
-        else:
-            unscaled_action = policy_action
-        scaled_action = self.policy.scale_action(unscaled_action)
-        if action_noise is not None:
-            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
-        return self.policy.unscale_action(scaled_action), scaled_action
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        # OffPolicyAlgorithm never updates it: the next observation starts an episode where this step ended one.
-        self._last_episode_starts = dones
 
     # -------------------------------------------------------------- training
     def update_networks(self, batch: TaskBatch, z: th.Tensor, kl_loss: th.Tensor | None, logs: TrainLogs) -> None:

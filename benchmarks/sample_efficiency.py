@@ -22,7 +22,7 @@ import multiprocessing
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -338,10 +338,14 @@ def main(argv: list[str] | None = None) -> dict:
     start = time.perf_counter()
     # spawn: fresh workers, no forked torch / OpenMP state
     with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [
-            pool.submit(run_training, args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks)
+        futures = {
+            pool.submit(run_training, args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks): (run, seed)
             for run, algos, seed in jobs
-        ]
+        }
+        for done, future in enumerate(as_completed(futures), start=1):
+            run, seed = futures[future]
+            future.result()  # a failed run stops the benchmark here, with its traceback
+            print(f"[{done}/{len(jobs)}] {run} seed {seed} done at {time.perf_counter() - start:.0f} s", flush=True)
         outcomes = [future.result() for future in futures]
     results: dict[str, Any] = {
         "env": args.env,

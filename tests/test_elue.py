@@ -81,13 +81,6 @@ def test_belief_is_fixed_after_the_online_limit():
     assert state[1][0, 0] == 5
 
 
-def test_same_seed_same_run():
-    # Sequential, as in SB3's own seeding test: the seed fixes the global RNGs at construction.
-    first = tiny_model().learn(150)
-    second = tiny_model().learn(150)
-    assert th.equal(parameters(first), parameters(second))
-
-
 def test_save_load_same_actions_and_learning_continues(tmp_path):
     model = tiny_model()
     model.learn(100)

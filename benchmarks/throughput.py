@@ -8,6 +8,7 @@ Both learn on ML1-reach-v3 data (obs 39, action 4): SAC on the state alone, ELUE
 """
 
 import argparse
+from collections.abc import Callable
 import json
 import time
 
@@ -28,6 +29,20 @@ NET_ARCH = [256, 256]
 
 def state_only_env() -> gym.Env:
     return FlattenObservation(FilterObservation(gym.make(ENV_ID, seed=0), ["observation"]))
+
+
+def add_timing_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or process CPU time")
+
+
+def apply_timing_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Callable[[], float]:
+    """Set the torch threads and return the chosen clock."""
+    if args.threads:
+        th.set_num_threads(args.threads)
+    if args.clock == "cpu" and th.get_num_threads() != 1:
+        parser.error("--clock cpu needs --threads 1 (CPU time adds up over threads)")
+    return CLOCKS[args.clock]
 
 
 def collected_models(batch_size: int, collect: int, device: str) -> tuple[SAC, ELUE]:
@@ -75,15 +90,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100, help="gradient steps per timed repetition")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per algorithm (median reported)")
     parser.add_argument("--collect", type=int, default=6000, help="random environment steps collected first (about 20 trials)")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or process CPU time")
+    add_timing_arguments(parser)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
-    if args.threads:
-        th.set_num_threads(args.threads)
-    if args.clock == "cpu" and th.get_num_threads() != 1:
-        parser.error("--clock cpu needs --threads 1 (CPU time adds up over threads)")
-    clock = CLOCKS[args.clock]
+    clock = apply_timing_arguments(parser, args)
 
     results = []
     for batch_size in args.batch_sizes:

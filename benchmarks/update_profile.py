@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 import torch as th
 from torch.utils.flop_counter import FlopCounterMode
-from throughput import CLOCKS, collected_models
+from throughput import add_timing_arguments, apply_timing_arguments, collected_models
 
 PHASES = {
     "_embedding_step": "embedding step",
@@ -54,14 +54,9 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--steps", type=int, default=200, help="updates timed")
     parser.add_argument("--collect", type=int, default=6000)
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
-    parser.add_argument("--clock", choices=sorted(CLOCKS), default="wall", help="wall time, or process CPU time")
+    add_timing_arguments(parser)
     args = parser.parse_args()
-    if args.threads:
-        th.set_num_threads(args.threads)
-    if args.clock == "cpu" and th.get_num_threads() != 1:
-        parser.error("--clock cpu needs --threads 1 (CPU time adds up over threads)")
-    clock = CLOCKS[args.clock]
+    clock = apply_timing_arguments(parser, args)
 
     sac, elue = collected_models(args.batch_size, args.collect, args.device)
     for model in (sac, elue):

@@ -7,11 +7,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.torch_layers import create_mlp
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.belief import BeliefState, SetEncoder, update_belief_state
 from sb3_elue.elue.embedding import EmbeddingModel
 from sb3_elue.envs.meta_env import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY
@@ -245,7 +245,7 @@ class NetworkBeliefs(NamedTuple):
     next_vf: th.Tensor  # the target V's, at s'
 
 
-class BeliefPolicy(BasePolicy):
+class BeliefPolicy(MetaPolicy):
     """
     Policy of ELUE: the set encoder and decoders (embedding, parameters phi), the belief-conditional actor, twin Q
     and V (parameters theta) and the target V. ``predict`` keeps the belief from the observations alone: ``state``
@@ -357,22 +357,8 @@ class BeliefPolicy(BasePolicy):
         self.vf_target = copy.deepcopy(self.critic.v_net)
         self.vf_target.requires_grad_(False)
 
-        self._all_modules: list[nn.Module] | None = None
         self._polyak_pairs: tuple[list[th.Tensor], list[th.Tensor]] | None = None
-        if optimizer_class is th.optim.Adam and "foreach" not in self.optimizer_kwargs:
-            # The fused kernel (CPU and CUDA): the same Adam step as the default per-parameter loop, about twice as
-            # fast on the CPU (benchmarks/update_profile.py).
-            self.optimizer_kwargs.setdefault("fused", True)
-        self.actor.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.actor.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
-        self.critic.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-        )
-        if self.embedding is not None:
-            self.embedding.optimizer = self.optimizer_class(  # type: ignore[assignment, call-arg]
-                self.embedding.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-            )
+        self.make_optimizers([self.actor, self.critic] + ([] if self.embedding is None else [self.embedding]), lr_schedule)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
@@ -463,14 +449,6 @@ class BeliefPolicy(BasePolicy):
             actions = actions.squeeze(axis=0)
         numpy_state = None if new_state is None else (new_state[0].cpu().numpy(), new_state[1].cpu().numpy())
         return actions, numpy_state
-
-    def set_training_mode(self, mode: bool) -> None:
-        # predict() and train() alternate every step; nn.Module.train's recursive walk and nn.Module.__setattr__
-        # cost more than a small forward pass, so set the plain ``training`` attribute of a precomputed module list.
-        if self._all_modules is None:
-            self._all_modules = list(self.modules())
-        for module in self._all_modules:
-            object.__setattr__(module, "training", mode)
 
 
 def prior_observation(observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -6,16 +6,16 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.elue.policies import BeliefActor, BeliefCritic, BottleneckNet, check_meta_observation_space
 from sb3_elue.envs.meta_env import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY
 from sb3_elue.pearl.encoder import PosteriorState, ProductOfGaussiansEncoder, sample_z, update_posterior_state
 
 
-class PEARLPolicy(BasePolicy):
+class PEARLPolicy(MetaPolicy):
     """
     Policy of PEARL: the context encoder (phi), the z-conditional tanh-Gaussian actor pi(a | s, z), twin Q(s, a, z),
     V(s, z) and the target V. These are ELUE's networks without their bottleneck (plain MLPs over (inputs, z)), with
@@ -89,10 +89,7 @@ class PEARLPolicy(BasePolicy):
         self.vf_target.requires_grad_(False)
 
         # Three optimizers as PEARL's (policy, Q and V, context); Q and V share one: their losses share no parameters.
-        for module in (self.actor, self.critic, self.encoder):
-            module.optimizer = self.optimizer_class(  # type: ignore[call-arg]
-                module.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
-            )
+        self.make_optimizers((self.actor, self.critic, self.encoder), lr_schedule)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

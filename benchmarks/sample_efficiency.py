@@ -23,7 +23,7 @@ import os
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ from sb3_elue.baselines import (
     evaluate_trials,
     make_oracle_vec_env,
     make_rl2_vec_env,
+    make_state_vec_env,
 )
 from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
 from sb3_elue.demo import ENV_ID as POINT_GOAL, POINT_GOAL_HYPERPARAMS
@@ -52,9 +53,11 @@ from sb3_elue.plots import new_figure, save_figure
 
 ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
 ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "callback")
+POINT_FAMILIES = (POINT_GOAL, "sb3_elue/PointRotation-v0")  # the small-network settings of the point robot
 EPISODES_PER_TASK = 3  # the paper's first- and third-episode axes
 SACENT_COEF = 0.01  # ELUE-SACent: SAC's entropy on actions weighted as the bottleneck was (bottleneck_coef 0.01)
 TEST_SEED_OFFSET = 1000  # eval envs' seeds, away from the training workers' seed + i
+EVAL_SEED = 2000  # reset seed of the first test task's trial (task i: EVAL_SEED + i), the same for every method
 
 
 def zoo_entry(algo: str, env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -87,15 +90,18 @@ def elue_hyperparams(env_id: str) -> dict[str, Any]:
     return dict(POINT_GOAL_HYPERPARAMS) if env_id == POINT_GOAL else zoo_entry("elue", env_id)[0]
 
 
-def build_elue(env_id: str, seed: int, **overrides: Any) -> BaseAlgorithm:
+def build_elue(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
     env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id))
-    return ELUE("BeliefPolicy", env, seed=seed, **{**elue_hyperparams(env_id), **overrides})
+    hyperparams = elue_hyperparams(env_id) if config == "zoo" else {}
+    return ELUE("BeliefPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
-def build_pearl(env_id: str, seed: int) -> BaseAlgorithm:
+def build_pearl(env_id: str, seed: int, config: str) -> BaseAlgorithm:
     from sb3_elue import PEARL  # imported here: the other algorithms run without PEARL
 
-    if env_id == POINT_GOAL:
+    if config == "defaults":
+        hyperparams: dict[str, Any] = {}
+    elif env_id == POINT_GOAL:
         from sb3_elue.pearl import PEARL_POINT_GOAL_HYPERPARAMS
 
         hyperparams = dict(PEARL_POINT_GOAL_HYPERPARAMS)
@@ -104,7 +110,7 @@ def build_pearl(env_id: str, seed: int) -> BaseAlgorithm:
     return PEARL("PEARLPolicy", make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id)), seed=seed, **hyperparams)
 
 
-def build_rl2(env_id: str, seed: int) -> BaseAlgorithm:
+def build_rl2(env_id: str, seed: int, config: str) -> BaseAlgorithm:
     from sb3_contrib import RecurrentPPO
 
     point = env_id == POINT_GOAL
@@ -114,12 +120,25 @@ def build_rl2(env_id: str, seed: int) -> BaseAlgorithm:
     return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **hyperparams)
 
 
-def build_oracle(env_id: str, seed: int) -> BaseAlgorithm:
-    hyperparams = ORACLE_POINT_GOAL_HYPERPARAMS if env_id == POINT_GOAL else ORACLE_DEFAULT_HYPERPARAMS
-    return SAC("MlpPolicy", make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id)), seed=seed, **hyperparams)
+def sac_hyperparams(env_id: str, config: str) -> dict[str, Any]:
+    """The Oracle's and the state-only SAC's settings: ELUE's RL settings (``zoo``) or SAC's own defaults."""
+    if config == "defaults":
+        return {}
+    return ORACLE_POINT_GOAL_HYPERPARAMS if env_id in POINT_FAMILIES else ORACLE_DEFAULT_HYPERPARAMS
+
+
+def build_oracle(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+    env = make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+    return SAC("MlpPolicy", env, seed=seed, **sac_hyperparams(env_id, config))
+
+
+def build_state_sac(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+    env = make_state_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+    return SAC("MlpPolicy", env, seed=seed, **sac_hyperparams(env_id, config))
 
 
 Evaluator = Callable[[Any, Any, int], MetaEvaluation]  # (model, eval env, n_tasks) -> MetaEvaluation
+Builder = Callable[..., BaseAlgorithm]  # (env id, seed, config, **overrides) -> an untrained model
 
 
 def _meta_test_env(env_id: str, seed: int) -> Any:
@@ -133,42 +152,51 @@ class Algo:
 
     :param label: legend and table name
     :param run: the training run it is evaluated on (algorithms with the same run share it)
-    :param build: (env id, seed) -> an untrained model
+    :param build: (env id, seed, config, **overrides) -> an untrained model
     :param make_eval_env: (env id, seed) -> an env of held-out tasks
     :param evaluate: (model, eval env, n_tasks) -> MetaEvaluation, the shared protocol
+    :param takes_overrides: whether ``--elue-kwargs`` applies (ELUE and its ablations)
     """
 
     label: str
     run: str
-    build: Callable[[str, int], BaseAlgorithm]
+    build: Builder
     make_eval_env: Callable[[str, int], Any]
     evaluate: Evaluator
+    takes_overrides: bool = False
 
 
+# Every method's trial on test task i starts from reset(seed=EVAL_SEED + i): the same start states for all.
 def _evaluate_online(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
-    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK)
+    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK, seed=EVAL_SEED)
 
 
 def _evaluate_prior(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
-    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK, belief="prior")
+    return evaluate_meta(model, env, n_tasks, EPISODES_PER_TASK, belief="prior", seed=EVAL_SEED)
 
 
 def _evaluate_trials(model: Any, env: Any, n_tasks: int) -> MetaEvaluation:
-    return evaluate_trials(model, env, n_tasks, EPISODES_PER_TASK)
+    return evaluate_trials(model, env, n_tasks, EPISODES_PER_TASK, seed=EVAL_SEED)
 
 
 ALGOS: dict[str, Algo] = {
-    "elue": Algo("ELUE", "elue", build_elue, _meta_test_env, _evaluate_online),
-    "nobelupdate": Algo("NoBelUpdate", "elue", build_elue, _meta_test_env, _evaluate_prior),
+    "elue": Algo("ELUE", "elue", build_elue, _meta_test_env, _evaluate_online, takes_overrides=True),
+    "nobelupdate": Algo("NoBelUpdate", "elue", build_elue, _meta_test_env, _evaluate_prior, takes_overrides=True),
     "noemb": Algo(
-        "NoEmb", "noemb", lambda env_id, seed: build_elue(env_id, seed, use_embedding=False), _meta_test_env, _evaluate_online
+        "NoEmb",
+        "noemb",
+        lambda *args, **kwargs: build_elue(*args, **{**kwargs, "use_embedding": False}),
+        _meta_test_env,
+        _evaluate_online,
+        takes_overrides=True,
     ),
     "elue-sacent": Algo(
         "ELUE-SACent",
         "elue-sacent",
-        lambda env_id, seed: build_elue(env_id, seed, ent_coef=SACENT_COEF),
+        lambda *args, **kwargs: build_elue(*args, **{"ent_coef": SACENT_COEF, **kwargs}),
         _meta_test_env,
         _evaluate_online,
+        takes_overrides=True,
     ),
     "pearl": Algo("PEARL", "pearl", build_pearl, _meta_test_env, _evaluate_online),
     "rl2": Algo(
@@ -185,32 +213,58 @@ ALGOS: dict[str, Algo] = {
         lambda env_id, seed: make_oracle_vec_env(env_id, split="test", seed=seed),
         _evaluate_trials,
     ),
+    "sac": Algo(
+        "SAC (state only)",
+        "sac",
+        build_state_sac,
+        lambda env_id, seed: make_state_vec_env(env_id, split="test", seed=seed),
+        _evaluate_trials,
+    ),
 }
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What one worker trains and where it writes: the same for every seed but ``seed``."""
+
+    env_id: str
+    run: str
+    algos: list[str]
+    seed: int
+    steps: int
+    eval_every: int
+    eval_tasks: int
+    config: str = "zoo"
+    overrides: dict[str, Any] | None = None
+    out: str | None = None  # folder of the per-run JSON, rewritten after every evaluation
+
+    @property
+    def partial_path(self) -> str | None:
+        return None if self.out is None else os.path.join(self.out, "runs", f"{self.run}_seed{self.seed}.json")
 
 
 class CurveCallback(BaseCallback):
     """
-    Every ``eval_every`` env steps (all training envs together), score the model for each of ``algos`` on its own
-    eval env; evaluation only calls ``predict`` with its own state, so training's env and belief are untouched.
+    Every ``eval_every`` env steps (all training envs together), score the model for each of the run's algorithms on
+    its own eval env; evaluation only calls ``predict`` with its own state, so training's env and belief are untouched.
+    After each evaluation the curves so far are written to the run's JSON, so a run cut short still leaves numbers.
+    Training stops at the run's budget, also mid-rollout for on-policy algorithms (whose last partial rollout is then
+    not trained on), and every curve ends at the same step count.
 
-    :param env_id: the env id
-    :param algos: names in ``ALGOS`` that share this training run
-    :param eval_every: env steps between evaluations
-    :param eval_tasks: held-out tasks per evaluation
+    :param spec: the run
     :param seed: seed of the eval envs
-    :param steps: the run's budget: training stops there, also mid-rollout for on-policy algorithms (whose last partial
-        rollout is then not trained on), and every curve ends at the same step count
     """
 
-    def __init__(self, env_id: str, algos: list[str], eval_every: int, eval_tasks: int, seed: int, steps: int):
+    def __init__(self, spec: RunSpec, seed: int):
         super().__init__()
-        self.steps = steps
-        self.eval_envs = {name: ALGOS[name].make_eval_env(env_id, seed) for name in algos}
-        self.eval_every = eval_every
-        self.eval_tasks = eval_tasks
-        self.curves: dict[str, list[dict[str, Any]]] = {name: [] for name in algos}
+        self.spec = spec
+        self.steps = spec.steps
+        self.eval_envs = {name: ALGOS[name].make_eval_env(spec.env_id, seed) for name in spec.algos}
+        self.eval_every = spec.eval_every
+        self.eval_tasks = spec.eval_tasks
+        self.curves: dict[str, list[dict[str, Any]]] = {name: [] for name in spec.algos}
         self.eval_seconds = 0.0
-        self._next = eval_every
+        self._next = spec.eval_every
 
     def record(self, model: Any, steps: int) -> None:
         """Evaluate ``model`` now and store the point under ``steps`` (the milestone, the same for every seed)."""
@@ -219,6 +273,15 @@ class CurveCallback(BaseCallback):
             evaluation = ALGOS[name].evaluate(model, env, self.eval_tasks)
             self.curves[name].append({"steps": steps, "num_timesteps": model.num_timesteps, **evaluation.as_dict()})
         self.eval_seconds += time.perf_counter() - start
+        self._write()
+
+    def _write(self) -> None:
+        path = self.spec.partial_path
+        if path is None:
+            return
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        with open(path, "w") as file:
+            json.dump({"spec": asdict(self.spec), "curves": self.curves}, file)
 
     def _on_step(self) -> bool:
         while self.num_timesteps >= self._next and self._next <= self.steps:
@@ -227,19 +290,26 @@ class CurveCallback(BaseCallback):
         return self.num_timesteps < self.steps
 
 
-def run_training(env_id: str, run: str, algos: list[str], seed: int, steps: int, eval_every: int, eval_tasks: int) -> dict:
+def run_training(spec: RunSpec) -> dict:
     """One training run (in a worker process) with its curve per algorithm evaluated on it."""
     th.set_num_threads(1)
-    model = ALGOS[run].build(env_id, seed)
-    callback = CurveCallback(env_id, algos, eval_every, eval_tasks, seed + TEST_SEED_OFFSET, steps)
+    overrides = spec.overrides if ALGOS[spec.run].takes_overrides else None
+    model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, **(overrides or {}))
+    callback = CurveCallback(spec, spec.seed + TEST_SEED_OFFSET)
     callback.record(model, 0)
     start, eval_before = time.perf_counter(), callback.eval_seconds
-    model.learn(steps, callback=callback)
+    model.learn(spec.steps, callback=callback)
     train_seconds = time.perf_counter() - start - (callback.eval_seconds - eval_before)  # evaluations excluded
-    if callback.curves[algos[0]][-1]["steps"] < steps:
-        callback.record(model, steps)
+    if callback.curves[spec.algos[0]][-1]["steps"] < spec.steps:
+        callback.record(model, spec.steps)
     return {
-        name: {"seed": seed, "run": run, "train_seconds": train_seconds, "eval_seconds": callback.eval_seconds, "curve": curve}
+        name: {
+            "seed": spec.seed,
+            "run": spec.run,
+            "train_seconds": train_seconds,
+            "eval_seconds": callback.eval_seconds,
+            "curve": curve,
+        }
         for name, curve in callback.curves.items()
     }
 
@@ -258,7 +328,7 @@ class RandomAgent:
 def random_reference(env_id: str, eval_tasks: int, seed: int) -> list[float]:
     """Mean return per episode index of uniform random actions on the held-out tasks."""
     env = _meta_test_env(env_id, seed)
-    return evaluate_meta(RandomAgent(env.action_space, seed), env, eval_tasks, EPISODES_PER_TASK).mean.tolist()
+    return evaluate_meta(RandomAgent(env.action_space, seed), env, eval_tasks, EPISODES_PER_TASK, seed=EVAL_SEED).mean.tolist()
 
 
 def _final(runs: list[dict], key: str, episode: int) -> np.ndarray:
@@ -328,29 +398,44 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--eval-every", type=int, default=None, help="env steps between evaluations (default: steps / 10)")
     parser.add_argument("--eval-tasks", type=int, default=10, help="held-out tasks per evaluation")
     parser.add_argument("--out", default="runs/sample_efficiency", help="folder of the three outputs")
+    parser.add_argument(
+        "--config",
+        choices=("zoo", "defaults"),
+        default="zoo",
+        help="zoo: each algorithm's zoo_configs entry (PointGoal: the *_POINT_GOAL_HYPERPARAMS); defaults: every "
+        "algorithm at its constructor defaults (ELUE(), PEARL(), SAC())",
+    )
+    parser.add_argument(
+        "--elue-kwargs", type=json.loads, default=None, help="JSON dict of ELUE arguments for ELUE and its ablations"
+    )
+    parser.add_argument("--seed-offset", type=int, default=0, help="seeds are offset..offset+S-1")
     args = parser.parse_args(argv)
     eval_every = args.eval_every or max(1, args.steps // 10)
 
     runs: dict[str, list[str]] = {}  # training run -> the algorithms evaluated on it
     for name in dict.fromkeys(args.algos):
         runs.setdefault(ALGOS[name].run, []).append(name)
-    jobs = [(run, algos, seed) for run, algos in runs.items() for seed in range(args.seeds)]
+    seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
+    specs = [
+        RunSpec(args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks, args.config, args.elue_kwargs, args.out)
+        for run, algos in runs.items()
+        for seed in seeds
+    ]
     start = time.perf_counter()
     # spawn: fresh workers, no forked torch / OpenMP state
     with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = {
-            pool.submit(run_training, args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks): (run, seed)
-            for run, algos, seed in jobs
-        }
+        futures = {pool.submit(run_training, spec): spec for spec in specs}
         for done, future in enumerate(as_completed(futures), start=1):
-            run, seed = futures[future]
+            spec = futures[future]
             future.result()  # a failed run stops the benchmark here, with its traceback
-            print(f"[{done}/{len(jobs)}] {run} seed {seed} done at {time.perf_counter() - start:.0f} s", flush=True)
+            print(f"[{done}/{len(specs)}] {spec.run} seed {spec.seed} done at {time.perf_counter() - start:.0f} s", flush=True)
         outcomes = [future.result() for future in futures]
     results: dict[str, Any] = {
         "env": args.env,
         "steps": args.steps,
-        "seeds": list(range(args.seeds)),
+        "seeds": seeds,
+        "config": args.config,
+        "elue_kwargs": args.elue_kwargs,
         "eval_every": eval_every,
         "eval_tasks": args.eval_tasks,
         "episodes_per_task": EPISODES_PER_TASK,

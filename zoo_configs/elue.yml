@@ -59,7 +59,7 @@ sb3_elue/ML10:
 
 # PEARL's point robot: sb3_elue.demo.POINT_GOAL_HYPERPARAMS (small networks, PEARL's gamma 0.9), which learns in
 # minutes on 2 CPU cores (tests/test_zoo.py checks that the two agree).
-sb3_elue/PointGoal-v0:
+sb3_elue/PointGoal-v0: &point
   <<: *ml1
   n_timesteps: 10000  # our choice: tests/test_learning.py's budget
   learning_rate: !!float 1e-3
@@ -71,6 +71,12 @@ sb3_elue/PointGoal-v0:
   max_context: 20
   policy_kwargs: "dict(net_arch=[64, 64], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64],
     representation_dim=16)"
+
+# The cheap dynamics-only family (actions rotated per task, 25-step episodes): PointGoal's settings, a context of
+# one episode.
+sb3_elue/PointRotation-v0:
+  <<: *point
+  max_context: 25
 
 # PEARL's MuJoCo task families with the paper's 150-step episodes, all train tasks of each (40 drawn velocities or
 # directions, Ant's two); no published ELUE budget: our choices.

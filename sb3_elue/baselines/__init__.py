@@ -1,13 +1,15 @@
-"""Baselines of the benchmarks: RL2 (sb3-contrib's RecurrentPPO over trials) and the Oracle (SAC, task observed)."""
+"""Baselines: RL2 (sb3-contrib's RecurrentPPO over trials), the Oracle (SAC, task observed), SAC on the state alone."""
 
 from sb3_elue.baselines.evaluation import evaluate_trials
 from sb3_elue.baselines.oracle import (
     ORACLE_DEFAULT_HYPERPARAMS,
     ORACLE_POINT_GOAL_HYPERPARAMS,
     TASK_VECTORS,
+    StateObservedEnv,
     TaskObservedEnv,
     TaskVector,
     make_oracle_vec_env,
+    make_state_vec_env,
 )
 from sb3_elue.baselines.rl2 import (
     RL2_DEFAULT_HYPERPARAMS,
@@ -27,11 +29,13 @@ __all__ = [
     "RL2_POINT_GOAL_HYPERPARAMS",
     "RL2_POINT_GOAL_N_ENVS",
     "TASK_VECTORS",
+    "StateObservedEnv",
     "TaskObservedEnv",
     "TaskVector",
     "TrialEnv",
     "evaluate_trials",
     "make_oracle_vec_env",
     "make_rl2_vec_env",
+    "make_state_vec_env",
     "make_wrapped_vec_env",
 ]

@@ -6,7 +6,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_elue.common.evaluation import MetaEvaluation, meta_test_trials
+from sb3_elue.common.evaluation import MetaEvaluation, meta_test_trials, trial_seed
 
 
 def evaluate_trials(
@@ -15,6 +15,7 @@ def evaluate_trials(
     n_tasks: int | None = None,
     episodes_per_task: int = 3,
     deterministic: bool = True,
+    seed: int | None = None,
 ) -> MetaEvaluation:
     """
     One trial of ``episodes_per_task`` episodes on each of the first ``n_tasks`` tasks of ``env``'s split, in order,
@@ -30,12 +31,13 @@ def evaluate_trials(
     :param n_tasks: tasks to evaluate (default: every task of the split)
     :param episodes_per_task: episodes per trial
     :param deterministic: deterministic actions
+    :param seed: task ``i``'s trial starts with ``reset(seed=seed + i)``, as in ``evaluate_meta``
     """
     with meta_test_trials(env, n_tasks, episodes_per_task) as (gym_env, meta, n_tasks):
         returns = np.zeros((n_tasks, episodes_per_task))
         successes = np.zeros((n_tasks, episodes_per_task))
         for task in range(n_tasks):
-            obs, _ = gym_env.reset(options={"task": task})
+            obs, _ = gym_env.reset(seed=trial_seed(seed, task), options={"task": task})
             state, episode_start = None, np.ones(1, dtype=bool)
             while True:
                 action, state = model.predict(obs[None], state=state, episode_start=episode_start, deterministic=deterministic)

@@ -5,7 +5,8 @@ The Oracle: SB3's SAC with the task observed, the upper reference of the benchma
     env = make_oracle_vec_env("sb3_elue/PointGoal-v0", seed=0)
     model = SAC("MlpPolicy", env, seed=0, **ORACLE_POINT_GOAL_HYPERPARAMS).learn(5_000)
 
-Each family says explicitly what its task vector is (``TASK_VECTORS``): the goal for PointGoal, the target velocity
+Each family says explicitly what its task vector is (``TASK_VECTORS``): the goal for PointGoal, (cos, sin) of the
+angle for PointRotation, the target velocity
 for HalfCheetahVel, the direction for AntFwdBack (+1 / -1) and HumanoidDir (cos, sin of the angle: continuous
 across 0 / 2 pi), and for Meta-World the goal position. Meta-World's goal-observable envs show that goal in
 ``obs[36:39]`` of the 39-dim state (zeros when hidden); here it is appended like every family's task vector, so the
@@ -24,7 +25,7 @@ from sb3_elue.baselines.vec_env import make_wrapped_vec_env
 from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
 from sb3_elue.envs.metaworld import MetaWorldEnv
 from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEnv
-from sb3_elue.envs.point import PointGoalEnv
+from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # Same scale as ELUE's sb3_elue.demo.POINT_GOAL_HYPERPARAMS (lr, gamma, widths, batch, learning starts).
@@ -68,6 +69,7 @@ class TaskVector(NamedTuple):
 # Family (the inner env's class) -> its task vector.
 TASK_VECTORS: dict[type, TaskVector] = {
     PointGoalEnv: TaskVector(2, lambda meta: np.asarray(current_task(meta))),
+    PointRotationEnv: TaskVector(2, lambda meta: np.array([np.cos(current_task(meta)), np.sin(current_task(meta))])),
     HalfCheetahVelEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
     AntFwdBackEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
     HumanoidDirEnv: TaskVector(2, lambda meta: np.array([np.cos(current_task(meta)), np.sin(current_task(meta))])),
@@ -94,12 +96,13 @@ class TaskObservedEnv(gym.Wrapper):
     episodes, is unchanged). ``info`` is the inner env's.
 
     :param env: a MetaTaskEnv of a family in ``TASK_VECTORS``, possibly wrapped
+    :param vector: the task vector to append (default: the family's entry of ``TASK_VECTORS``)
     """
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: gym.Env, vector: TaskVector | None = None):
         super().__init__(env)
         self.meta = unwrap_meta_env(env)
-        self._task_vector = task_vector(self.meta)
+        self._task_vector = vector or task_vector(self.meta)
         state_space = cast(spaces.Box, cast(spaces.Dict, self.meta.observation_space)[OBSERVATION_KEY])
         task_dim = self._task_vector.dim
         low = np.concatenate([state_space.low, np.full(task_dim, -np.inf)]).astype(np.float32)
@@ -131,3 +134,20 @@ def make_oracle_vec_env(env_id: str, n_envs: int = 1, split: str = "train", seed
     :param kwargs: ``make_meta_vec_env``'s other arguments and the family's
     """
     return make_wrapped_vec_env(env_id, TaskObservedEnv, n_envs=n_envs, split=split, seed=seed, **kwargs)
+
+
+class StateObservedEnv(TaskObservedEnv):
+    """
+    A MetaTaskEnv with the state alone as a ``Box`` observation, for any family: SB3's SAC on it is the agent that
+    ignores the task (the reference an agent with a belief must beat, and the one NoEmb's RL core is held to).
+
+    :param env: a MetaTaskEnv, possibly wrapped
+    """
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env, TaskVector(0, lambda meta: np.zeros(0)))
+
+
+def make_state_vec_env(env_id: str, n_envs: int = 1, split: str = "train", seed: int | None = None, **kwargs: Any) -> VecEnv:
+    """A VecEnv of :class:`StateObservedEnv` over a registered task family; arguments as :func:`make_oracle_vec_env`'s."""
+    return make_wrapped_vec_env(env_id, StateObservedEnv, n_envs=n_envs, split=split, seed=seed, **kwargs)

@@ -83,6 +83,11 @@ def warn_if_train_split(env: gym.Env, caller: str) -> None:
         )
 
 
+def trial_seed(seed: int | None, task: int) -> int | None:
+    """The reset seed of the trial on task index ``task`` (None keeps the env's own stream)."""
+    return None if seed is None else seed + task
+
+
 @contextmanager
 def meta_test_trials(
     env: gym.Env | VecEnv, n_tasks: int | None, episodes_per_task: int
@@ -116,6 +121,7 @@ def evaluate_meta(
     deterministic: bool = True,
     belief: BeliefMode = "online",
     step_callback: Callable[[int, int, dict[str, np.ndarray]], None] | None = None,
+    seed: int | None = None,
 ) -> MetaEvaluation:
     """
     Run one trial of ``episodes_per_task`` episodes on each of the first ``n_tasks`` tasks of ``env``'s split.
@@ -129,6 +135,8 @@ def evaluate_meta(
     :param belief: "online" (updated from observations) or "prior"
     :param step_callback: called with (task index, episode index, observation) after every reset and every step,
         e.g. to record trajectories (``sb3_elue.plots.record_trajectories``)
+    :param seed: task ``i``'s trial starts with ``reset(seed=seed + i)``, so every method scored with the same seed
+        sees the same start states (None: the env's own random stream)
     """
     if belief not in ("online", "prior"):
         raise ValueError(f"belief must be 'online' or 'prior', got {belief!r}.")
@@ -137,7 +145,7 @@ def evaluate_meta(
         successes = np.zeros((n_tasks, episodes_per_task))
         for task in range(n_tasks):
             state = None
-            obs, _ = gym_env.reset(options={"task": task})
+            obs, _ = gym_env.reset(seed=trial_seed(seed, task), options={"task": task})
             for episode in range(episodes_per_task):
                 if episode > 0:
                     obs, _ = gym_env.reset()

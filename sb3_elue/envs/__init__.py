@@ -15,6 +15,7 @@ def _register(env_id: str, entry_point: str, **kwargs) -> None:
 def register_envs() -> None:
     """Register every built-in task family (idempotent)."""
     _register("sb3_elue/PointGoal-v0", "sb3_elue.envs.point:make_point_goal")
+    _register("sb3_elue/PointRotation-v0", "sb3_elue.envs.point:make_point_rotation")
     # String entry points: metaworld and mujoco are imported only when one of these is made.
     for task_name in ML1_ENV_NAMES:
         _register(f"sb3_elue/ML1-{task_name}", "sb3_elue.envs.metaworld:make_ml1", task_name=task_name)
@@ -23,6 +24,8 @@ def register_envs() -> None:
     _register("sb3_elue/HalfCheetahVel-v0", "sb3_elue.envs.mujoco:make_half_cheetah_vel")
     _register("sb3_elue/AntFwdBack-v0", "sb3_elue.envs.mujoco:make_ant_fwd_back")
     _register("sb3_elue/HumanoidDir-v0", "sb3_elue.envs.mujoco:make_humanoid_dir")
+    _register("sb3_elue/HopperRandParams-v0", "sb3_elue.envs.rand_params:make_hopper_rand_params")
+    _register("sb3_elue/Walker2dRandParams-v0", "sb3_elue.envs.rand_params:make_walker2d_rand_params")
 
 
 register_envs()

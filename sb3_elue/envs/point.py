@@ -95,3 +95,57 @@ def make_point_goal(
     tasks = take_tasks(list(pool), num_tasks, "PointGoal", split)
     env = PointGoalEnv(goal=tuple(tasks[0]), sparse=sparse, max_episode_steps=max_episode_steps)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+
+
+class PointRotationEnv(PointGoalEnv):
+    """
+    The point robot with its actions rotated by an unknown angle (the task) before they move it: every task has the
+    same goal and the same reward, only the dynamics differ, so the task can be told from (s, a, s') and not from
+    the reward. One transition identifies the angle; without it the best a policy can do is guess a direction.
+
+    :param angle: initial task, radians; ``set_task`` changes it
+    :param goal: the goal, the same for every task
+    :param max_episode_steps: episode length (truncation)
+    """
+
+    def __init__(self, angle: float = 0.0, goal: tuple[float, float] = (1.0, 0.0), max_episode_steps: int = 25):
+        super().__init__(goal=goal, sparse=False, max_episode_steps=max_episode_steps)
+        self.set_task(angle)
+
+    def set_task(self, angle: Any) -> None:
+        self.angle = float(angle)
+        cos, sin = np.cos(self.angle), np.sin(self.angle)
+        self._rotation = np.array([[cos, -sin], [sin, cos]], dtype=np.float32)
+
+    def step(self, action: np.ndarray):
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        return super().step(self._rotation @ action)
+
+
+def point_rotation_tasks(num_tasks: int, task_seed: int) -> np.ndarray:
+    """``num_tasks`` rotation angles uniform on the whole circle, one draw per ``task_seed``."""
+    return np.random.default_rng(task_seed).uniform(-np.pi, np.pi, size=num_tasks).astype(np.float32)
+
+
+def make_point_rotation(
+    split: str = "train",
+    num_tasks: int | None = None,
+    episodes_per_task: int = 2,
+    seed: int | None = None,
+    task_seed: int = 0,
+    max_episode_steps: int = 25,
+    task_sampling: TaskSampling = "uniform",
+    num_train_tasks: int = 40,
+    num_test_tasks: int = 24,
+) -> MetaTaskEnv:
+    """
+    ``sb3_elue/PointRotation-v0``: the cheap dynamics-only family (tasks differ in how actions act, not in the reward).
+    Arguments as :func:`make_point_goal`'s; 25-step episodes, so that the goal, 1 away, is reached with time to
+    spare once the angle is known.
+    """
+    check_split(split)
+    angles = point_rotation_tasks(num_train_tasks + num_test_tasks, task_seed)
+    pool = angles[:num_train_tasks] if split == "train" else angles[num_train_tasks:]
+    tasks = take_tasks(list(pool), num_tasks, "PointRotation", split)
+    env = PointRotationEnv(angle=float(tasks[0]), max_episode_steps=max_episode_steps)
+    return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)

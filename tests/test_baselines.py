@@ -31,7 +31,8 @@ from sb3_elue.baselines import (
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.envs.metaworld import MetaWorldEnv
 from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEnv
-from sb3_elue.envs.point import PointGoalEnv
+from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
+from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 ENV_ID = "sb3_elue/PointGoal-v0"
@@ -102,7 +103,8 @@ def test_task_observed_env_point_goal():
 
 
 def test_task_vectors_cover_every_built_in_family():
-    assert set(TASK_VECTORS) == {PointGoalEnv, HalfCheetahVelEnv, AntFwdBackEnv, HumanoidDirEnv, MetaWorldEnv}
+    families = {PointGoalEnv, PointRotationEnv, HalfCheetahVelEnv, AntFwdBackEnv, HumanoidDirEnv, MetaWorldEnv}
+    assert set(TASK_VECTORS) == families | {HopperRandParamsEnv, Walker2dRandParamsEnv}
 
 
 def test_task_observed_env_metaworld_goal():

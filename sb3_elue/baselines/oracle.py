@@ -6,9 +6,10 @@ The Oracle: SB3's SAC with the task observed, the upper reference of the benchma
     model = SAC("MlpPolicy", env, seed=0, **ORACLE_POINT_GOAL_HYPERPARAMS).learn(5_000)
 
 Each family says explicitly what its task vector is (``TASK_VECTORS``): the goal for PointGoal, (cos, sin) of the
-angle for PointRotation, the target velocity
-for HalfCheetahVel, the direction for AntFwdBack (+1 / -1) and HumanoidDir (cos, sin of the angle: continuous
-across 0 / 2 pi), and for Meta-World the goal position. Meta-World's goal-observable envs show that goal in
+angle for PointRotation, the target velocity for HalfCheetahVel, the direction for AntFwdBack (+1 / -1) and
+HumanoidDir (cos, sin of the angle: continuous across 0 / 2 pi), for HopperRandParams and Walker2dRandParams the
+log-scale exponents u of the four randomised model parameters (``RandParamsTask.vector()``: 41 and 65 dims, from
+the models' sizes), and for Meta-World the goal position. Meta-World's goal-observable envs show that goal in
 ``obs[36:39]`` of the 39-dim state (zeros when hidden); here it is appended like every family's task vector, so the
 observation is always ``state + task vector`` and the (zero) hidden-goal slots stay as they are.
 """
@@ -26,6 +27,7 @@ from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
 from sb3_elue.envs.metaworld import MetaWorldEnv
 from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEnv
 from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
+from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # Same scale as ELUE's sb3_elue.demo.POINT_GOAL_HYPERPARAMS (lr, gamma, widths, batch, learning starts).
@@ -73,13 +75,22 @@ TASK_VECTORS: dict[type, TaskVector] = {
     HalfCheetahVelEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
     AntFwdBackEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
     HumanoidDirEnv: TaskVector(2, lambda meta: np.array([np.cos(current_task(meta)), np.sin(current_task(meta))])),
+    HopperRandParamsEnv: TaskVector(HopperRandParamsEnv.task_dim(), lambda meta: current_task(meta).vector()),
+    Walker2dRandParamsEnv: TaskVector(Walker2dRandParamsEnv.task_dim(), lambda meta: current_task(meta).vector()),
     MetaWorldEnv: TaskVector(3, _metaworld_goal),
 }
 
 
 def task_vector(meta: MetaTaskEnv) -> TaskVector:
-    """The entry of ``TASK_VECTORS`` for ``meta``'s family; a clear error for a family without one."""
-    family = type(meta.env.unwrapped)
+    """
+    The entry of ``TASK_VECTORS`` for ``meta``'s family; a clear error for a family without one. The family is the
+    first of ``meta.env`` and the envs it wraps that has an entry (the MuJoCo families are wrappers of Gymnasium's
+    envs), else the innermost env.
+    """
+    env = meta.env
+    while type(env) not in TASK_VECTORS and isinstance(env, gym.Wrapper):
+        env = env.env
+    family = type(env)
     if family not in TASK_VECTORS:
         known = ", ".join(sorted(cls.__name__ for cls in TASK_VECTORS))
         raise KeyError(

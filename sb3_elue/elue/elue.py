@@ -16,7 +16,14 @@ from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_log
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.elue import adaptation, losses
 from sb3_elue.elue.adaptation import AdaptationResult
-from sb3_elue.elue.embedding import EmbeddingModel, embedding_loss
+from sb3_elue.elue.embedding import (
+    EMBEDDING_REDUCTIONS,
+    EMBEDDING_TARGETS,
+    EmbeddingModel,
+    EmbeddingReduction,
+    EmbeddingTarget,
+    embedding_loss,
+)
 from sb3_elue.elue.policies import (
     ActorOutput,
     BeliefActor,
@@ -71,6 +78,10 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param embedding_train_freq: one embedding step every this many RL gradient steps
     :param initial_embedding_steps: embedding steps before the first RL step
     :param kl_weight: weight of KL(q(z|c) || N(0, I)) in the embedding loss
+    :param embedding_reduction: ``"sum"`` (the paper's eq.: log-likelihoods summed over the context and the state
+        dimensions) or ``"mean"`` (the authors' code: per transition, per state dimension, KL per latent dimension)
+    :param embedding_target: what the decoders reconstruct: ``"context"`` (the context's own transitions, the paper) or
+        ``"held_out"`` (as many other transitions of the same task, drawn afresh)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -117,6 +128,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_train_freq: int = 2,
         initial_embedding_steps: int = 500,
         kl_weight: float = 1.0,
+        embedding_reduction: EmbeddingReduction = "sum",
+        embedding_target: EmbeddingTarget = "context",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,
         reward_scale: float = 5.0,
@@ -133,6 +146,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         if max_context < 1:
             raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
         check_meta_batch(batch_size, meta_batch_size)
+        if embedding_reduction not in EMBEDDING_REDUCTIONS:
+            raise ValueError(f"embedding_reduction must be one of {EMBEDDING_REDUCTIONS}, got {embedding_reduction!r}.")
+        if embedding_target not in EMBEDDING_TARGETS:
+            raise ValueError(f"embedding_target must be one of {EMBEDDING_TARGETS}, got {embedding_target!r}.")
         if embedding_train_freq < 1:
             raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")
         if replay_buffer_class is not None and not issubclass(replay_buffer_class, MultiTaskReplayBuffer):
@@ -168,6 +185,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.embedding_train_freq = embedding_train_freq
         self.initial_embedding_steps = initial_embedding_steps
         self.kl_weight = kl_weight
+        self.embedding_reduction = embedding_reduction
+        self.embedding_target = embedding_target
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.reward_scale = reward_scale
@@ -262,8 +281,11 @@ class ELUE(MetaOffPolicyAlgorithm):
         if self.embedding_batch_size is not None:
             tasks = np.random.choice(tasks, size=self.embedding_batch_size)
         context = self.replay_buffer.sample_tasks(tasks, self.max_context).transitions()
+        targets = None
+        if self.embedding_target == "held_out":
+            targets = self.replay_buffer.sample_tasks(tasks, self.max_context).transitions()
         mask = self._context_mask(len(tasks), self.max_context, 1, self.max_context)
-        result = embedding_loss(self.embedding, context, mask, self.kl_weight)
+        result = embedding_loss(self.embedding, context, mask, self.kl_weight, self.embedding_reduction, targets)
         self._optimize([self.embedding], result.loss)
         self._n_embedding_updates += 1
         logs["embedding_loss"].append(result.loss.detach())

@@ -1,7 +1,7 @@
 """Embedding (paper section 3.1): reward and next-state decoders and the embedding loss (eq. embed_loss)."""
 
 import math
-from typing import NamedTuple
+from typing import Literal, NamedTuple
 
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
@@ -89,23 +89,51 @@ class EmbeddingLoss(NamedTuple):
     kl: th.Tensor
 
 
-def embedding_loss(model: EmbeddingModel, context: th.Tensor, mask: th.Tensor, kl_weight: float) -> EmbeddingLoss:
+EmbeddingReduction = Literal["sum", "mean"]
+EMBEDDING_REDUCTIONS = ("sum", "mean")
+EmbeddingTarget = Literal["context", "held_out"]
+EMBEDDING_TARGETS = ("context", "held_out")
+
+
+def embedding_loss(
+    model: EmbeddingModel,
+    context: th.Tensor,
+    mask: th.Tensor,
+    kl_weight: float,
+    reduction: EmbeddingReduction = "sum",
+    targets: th.Tensor | None = None,
+) -> EmbeddingLoss:
     """
     Eq. (embed_loss): E_i[-E_{q(z|c^i)}[sum_{c in c^i} log p(r, s' | s, a, z)] + kl_weight * KL(q(z|c^i) || N(0, I))],
-    with one reparameterised z per task and the sum over the context's own transitions.
+    with one reparameterised z per task.
 
     :param model: encoder and decoders
     :param context: transitions of each task [tasks, k_max, transition_dim]
     :param mask: 1 for the k_i transitions of task i's context [tasks, k_max, 1]
     :param kl_weight: weight of the KL term (1 in the paper's equation)
+    :param reduction: ``"sum"`` (the paper's equation: log-likelihoods summed over the k transitions and over the state
+        dimensions, KL summed over the latent dimensions) or ``"mean"`` (the authors' code: reward NLL per transition,
+        state NLL per transition and dimension, KL per latent dimension)
+    :param targets: the transitions decoded, [tasks, k_max, transition_dim], the rows of ``mask`` (default: the context
+        itself, as in the paper; other transitions of the same tasks make z carry what the task's transitions share
+        rather than what this context holds)
     """
+    targets = context if targets is None else targets
     feature_sum, count = model.encoder.context_sum(context, mask)
     mu, sigma = model.encoder.posterior(feature_sum, count)
     z = mu + sigma * th.randn_like(mu)
-    rows = mask.squeeze(-1) > 0  # decode only the context's own transitions
-    log_p_r, log_p_s = model.log_likelihood(context[rows], z[rows.nonzero()[:, 0]])
-    n_tasks = context.shape[0]  # the mean over tasks of per-task sums is the total over rows / tasks
-    reward_nll = -log_p_r.sum() / n_tasks
-    state_nll = -log_p_s.sum() / n_tasks
-    kl = kl_to_standard_normal(mu, sigma).mean()
+    rows = mask.squeeze(-1) > 0  # decode only k_i transitions per task
+    log_p_r, log_p_s = model.log_likelihood(targets[rows], z[rows.nonzero()[:, 0]])
+    kl_per_task = kl_to_standard_normal(mu, sigma)
+    if reduction == "sum":
+        n_tasks = context.shape[0]  # the mean over tasks of per-task sums is the total over rows / tasks
+        reward_nll = -log_p_r.sum() / n_tasks
+        state_nll = -log_p_s.sum() / n_tasks
+        kl = kl_per_task.mean()
+    elif reduction == "mean":
+        reward_nll = -log_p_r.mean()
+        state_nll = -log_p_s.mean() / model.obs_dim
+        kl = kl_per_task.mean() / model.encoder.latent_dim
+    else:
+        raise ValueError(f"reduction must be one of {EMBEDDING_REDUCTIONS}, got {reduction!r}.")
     return EmbeddingLoss(reward_nll + state_nll + kl_weight * kl, reward_nll, state_nll, kl)

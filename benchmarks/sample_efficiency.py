@@ -96,7 +96,7 @@ def build_elue(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlg
     return ELUE("BeliefPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
-def build_pearl(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+def build_pearl(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
     from sb3_elue import PEARL  # imported here: the other algorithms run without PEARL
 
     if config == "defaults":
@@ -107,17 +107,18 @@ def build_pearl(env_id: str, seed: int, config: str) -> BaseAlgorithm:
         hyperparams = dict(PEARL_POINT_GOAL_HYPERPARAMS)
     else:
         hyperparams = zoo_entry("pearl", env_id)[0]
-    return PEARL("PEARLPolicy", make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id)), seed=seed, **hyperparams)
+    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+    return PEARL("PEARLPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
-def build_rl2(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+def build_rl2(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
     from sb3_contrib import RecurrentPPO
 
     point = env_id == POINT_GOAL
     hyperparams = RL2_POINT_GOAL_HYPERPARAMS if point else RL2_DEFAULT_HYPERPARAMS
     n_envs = RL2_POINT_GOAL_N_ENVS if point else RL2_DEFAULT_N_ENVS
     env = make_rl2_vec_env(env_id, n_envs=n_envs, seed=seed, **task_kwargs(env_id))
-    return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **hyperparams)
+    return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
 def sac_hyperparams(env_id: str, config: str) -> dict[str, Any]:
@@ -127,14 +128,14 @@ def sac_hyperparams(env_id: str, config: str) -> dict[str, Any]:
     return ORACLE_POINT_GOAL_HYPERPARAMS if env_id in POINT_FAMILIES else ORACLE_DEFAULT_HYPERPARAMS
 
 
-def build_oracle(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+def build_oracle(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
     env = make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id))
-    return SAC("MlpPolicy", env, seed=seed, **sac_hyperparams(env_id, config))
+    return SAC("MlpPolicy", env, seed=seed, **{**sac_hyperparams(env_id, config), **overrides})
 
 
-def build_state_sac(env_id: str, seed: int, config: str) -> BaseAlgorithm:
+def build_state_sac(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
     env = make_state_vec_env(env_id, seed=seed, **task_kwargs(env_id))
-    return SAC("MlpPolicy", env, seed=seed, **sac_hyperparams(env_id, config))
+    return SAC("MlpPolicy", env, seed=seed, **{**sac_hyperparams(env_id, config), **overrides})
 
 
 Evaluator = Callable[[Any, Any, int], MetaEvaluation]  # (model, eval env, n_tasks) -> MetaEvaluation
@@ -155,7 +156,7 @@ class Algo:
     :param build: (env id, seed, config, **overrides) -> an untrained model
     :param make_eval_env: (env id, seed) -> an env of held-out tasks
     :param evaluate: (model, eval env, n_tasks) -> MetaEvaluation, the shared protocol
-    :param takes_overrides: whether ``--elue-kwargs`` applies (ELUE and its ablations)
+    :param takes_overrides: whether ``--elue-kwargs`` applies (ELUE and its ablations); ``--override`` applies to any run
     """
 
     label: str
@@ -293,8 +294,7 @@ class CurveCallback(BaseCallback):
 def run_training(spec: RunSpec) -> dict:
     """One training run (in a worker process) with its curve per algorithm evaluated on it."""
     th.set_num_threads(1)
-    overrides = spec.overrides if ALGOS[spec.run].takes_overrides else None
-    model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, **(overrides or {}))
+    model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, **(spec.overrides or {}))
     callback = CurveCallback(spec, spec.seed + TEST_SEED_OFFSET)
     callback.record(model, 0)
     start, eval_before = time.perf_counter(), callback.eval_seconds
@@ -408,6 +408,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--elue-kwargs", type=json.loads, default=None, help="JSON dict of ELUE arguments for ELUE and its ablations"
     )
+    parser.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="RUN=JSON",
+        help="constructor arguments of one training run (e.g. pearl='{\"batch_size\": 256}'); repeatable, applied last",
+    )
     parser.add_argument("--seed-offset", type=int, default=0, help="seeds are offset..offset+S-1")
     args = parser.parse_args(argv)
     eval_every = args.eval_every or max(1, args.steps // 10)
@@ -416,8 +423,14 @@ def main(argv: list[str] | None = None) -> dict:
     for name in dict.fromkeys(args.algos):
         runs.setdefault(ALGOS[name].run, []).append(name)
     seeds = list(range(args.seed_offset, args.seed_offset + args.seeds))
+    overrides = {run: dict(args.elue_kwargs or {}) if ALGOS[run].takes_overrides else {} for run in runs}
+    for item in args.override:
+        run, _, value = item.partition("=")
+        if run not in runs:
+            parser.error(f"--override {item!r}: {run!r} is not one of this benchmark's training runs {sorted(runs)}")
+        overrides[run].update(json.loads(value))
     specs = [
-        RunSpec(args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks, args.config, args.elue_kwargs, args.out)
+        RunSpec(args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks, args.config, overrides[run], args.out)
         for run, algos in runs.items()
         for seed in seeds
     ]
@@ -435,7 +448,7 @@ def main(argv: list[str] | None = None) -> dict:
         "steps": args.steps,
         "seeds": seeds,
         "config": args.config,
-        "elue_kwargs": args.elue_kwargs,
+        "overrides": overrides,
         "eval_every": eval_every,
         "eval_tasks": args.eval_tasks,
         "episodes_per_task": EPISODES_PER_TASK,

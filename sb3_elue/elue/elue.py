@@ -16,6 +16,7 @@ from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_log
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.elue import adaptation, losses
 from sb3_elue.elue.adaptation import AdaptationResult
+from sb3_elue.elue.diagnostics import belief_diagnostics
 from sb3_elue.elue.embedding import (
     EMBEDDING_REDUCTIONS,
     EMBEDDING_TARGETS,
@@ -89,6 +90,9 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
     :param max_grad_norm: clip each gradient to this global norm (None: no clipping)
+    :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``
+        every this many RL gradient steps (None: never); they draw from their own seed, so a run is the same with or
+        without them
     :param stats_window_size: window of the rollout logging
     :param tensorboard_log: tensorboard log folder
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``activation_fn``, ``latent_dim``,
@@ -135,6 +139,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         reward_scale: float = 5.0,
         use_embedding: bool = True,
         max_grad_norm: float | None = None,
+        diagnostics_interval: int | None = 1000,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -192,6 +197,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.reward_scale = reward_scale
         self.use_embedding = use_embedding
         self.max_grad_norm = max_grad_norm
+        self.diagnostics_interval = diagnostics_interval
         self._n_embedding_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -321,8 +327,6 @@ class ELUE(MetaOffPolicyAlgorithm):
         belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
         flat = batch.merge_tasks()
         self.update_networks(flat, NetworkBeliefs(belief, belief, belief, next_belief), logs)
-        if self.embedding is not None:
-            logs["belief_sigma"].append(belief[:, self.policy.latent_dim :].mean())
 
     def update_networks(self, batch: TaskBatch, beliefs: NetworkBeliefs, logs: TrainLogs) -> None:
         """
@@ -392,6 +396,21 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.logger.record("train/n_embedding_updates", self._n_embedding_updates, exclude="tensorboard")
         for key, value in mean_train_logs(logs).items():
             self.logger.record(f"train/{key}", value)
+        self._record_belief_diagnostics(gradient_steps)
+
+    def _record_belief_diagnostics(self, gradient_steps: int) -> None:
+        """The belief diagnostics under ``train/belief_*`` when the last ``gradient_steps`` crossed an interval."""
+        interval = self.diagnostics_interval
+        if (
+            self.embedding is None
+            or interval is None
+            or self._n_updates // interval == (self._n_updates - gradient_steps) // interval
+        ):
+            return
+        if len(self.replay_buffer.task_ids()) < 2:
+            return
+        for key, value in belief_diagnostics(self, seed=self._n_updates).items():
+            self.logger.record(f"train/belief_{key}", value)
 
     def learn(
         self: SelfELUE,

@@ -1,0 +1,186 @@
+"""
+Belief diagnostics for ELUE: is the posterior q(z | c) informative, calibrated and used by the decoders?
+
+A broken belief and a slow one look alike in the returns; these numbers tell them apart (see docs/diagnostics.md).
+For each of a few tasks with data, several contexts of k transitions are resampled from the task's buffer and
+encoded. From the posteriors N(mu, sigma) it measures how far they are from the prior (``kl``), how confident they
+are (``sigma``), how much mu moves between contexts of one task (``mu_within_std``) against the precision it claims
+(``sigma_over_within``), and how well mu separates tasks (``between_within_ratio``). Then the decoders score fresh
+transitions of each task given z from the task's own context, from another task's context, and z = 0 (the prior
+mean): what the belief buys in predicting rewards and next states, and whether a wrong belief hurts.
+"""
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch as th
+
+from sb3_elue.elue.embedding import EmbeddingModel, kl_to_standard_normal
+
+if TYPE_CHECKING:
+    from sb3_elue.elue.elue import ELUE
+
+BELIEF_METRICS = (
+    "kl",
+    "sigma",
+    "mu_within_std",
+    "sigma_over_within",
+    "between_within_ratio",
+    "reward_nll_own",
+    "reward_nll_other",
+    "reward_nll_prior",
+    "reward_gain",
+    "reward_other_gap",
+    "state_nll_own",
+    "state_nll_other",
+    "state_nll_prior",
+    "state_gain",
+    "state_other_gap",
+)
+
+
+def _spread_tasks(tasks: np.ndarray, n_tasks: int) -> np.ndarray:
+    """Up to ``n_tasks`` of ``tasks`` (sorted ids), evenly spaced: the same subset on every call while no task is added."""
+    if len(tasks) <= n_tasks:
+        return tasks
+    return tasks[np.linspace(0, len(tasks) - 1, n_tasks).round().astype(np.int64)]
+
+
+def _ratio(numerator: float, denominator: float) -> float:
+    """numerator / denominator, +inf for a positive numerator over 0 (and 0 / 0 = nan)."""
+    if denominator > 0.0:
+        return numerator / denominator
+    return float("inf") if numerator > 0.0 else float("nan")
+
+
+def belief_diagnostics(
+    model: "ELUE",
+    n_tasks: int = 8,
+    n_contexts: int = 8,
+    context_size: int | None = None,
+    n_heldout: int = 16,
+    seed: int | None = None,
+) -> dict[str, float]:
+    """
+    Diagnostics of ELUE's belief on the data in ``model.replay_buffer`` (no gradient, no parameter change).
+
+    On up to ``n_tasks`` tasks with data (evenly spaced among ``replay_buffer.task_ids()``), ``n_contexts`` contexts of
+    ``context_size`` transitions each are drawn from the task's buffer (uniformly with replacement, as in training) and
+    encoded into N(mu, sigma); a fresh draw of ``n_heldout`` transitions of the task per context gives the held-out
+    transitions that the decoders score. Returned (plain floats):
+
+    - ``kl``: mean KL(q(z | c) || N(0, I)) in nats, summed over latent dimensions;
+    - ``sigma``: mean posterior standard deviation (over contexts and latent dimensions);
+    - ``mu_within_std``: sqrt of the mean (over tasks and latent dimensions) variance of mu across one task's contexts;
+    - ``sigma_over_within``: ``sigma / mu_within_std``: near or above 1 is calibrated, far below 1 over-confident
+      (+inf when mu does not move at all);
+    - ``between_within_ratio``: variance across tasks of each task's mean mu over the mean within-task variance (both
+      summed over latent dimensions). About ``1 / n_contexts`` when mu carries no task information (the per-task means
+      of ``n_contexts`` noisy draws still vary that much), large when mu separates tasks;
+    - ``reward_nll_own`` / ``_other`` / ``_prior``: mean negative log-likelihood in nats per held-out transition under
+      the reward decoder with z = mu of the task's own context, of another task's context (the task axis rolled by
+      one) and z = 0; ``reward_gain = reward_nll_prior - reward_nll_own``, ``reward_other_gap = reward_nll_other -
+      reward_nll_own`` (> 0: the decoder uses the belief, and the belief is task-specific);
+    - ``state_nll_own`` / ``_other`` / ``_prior``, ``state_gain``, ``state_other_gap``: the same for the next-state
+      decoder, per held-out transition AND per state dimension (divided by ``obs_dim``), comparable across families.
+
+    The held-out transitions are a fresh draw from the same buffer as the contexts: with N transitions per task a
+    fraction of about k / N of them also lie in the context they are scored against (so N >> k for a true held-out
+    score). NLLs are means over transitions: one over-confident decoder output can dominate them.
+
+    RNG: the draws use numpy's global RNG (``MultiTaskReplayBuffer.sample_tasks``), so by default a call advances it
+    and a training run that calls this takes other samples afterwards (equally random, not the same run). Torch's RNG
+    is not used (z is the posterior mean). With ``seed`` the draws come from that seed and numpy's global state is
+    restored afterwards: the call is then reproducible and leaves training's random stream untouched.
+
+    Cost: one encoder pass over ``n_tasks * n_contexts * context_size`` transitions and three passes of each decoder
+    over ``n_tasks * n_contexts * n_heldout`` (on one CPU thread at the defaults: ~3 ms with PointGoal's demo networks,
+    ~30 ms with the library's default networks on Meta-World's 39-dim states and k = 64).
+
+    :param model: an ELUE model with an embedding (``use_embedding=True``) and data of at least 2 tasks in its replay
+        buffer; only ``model.embedding``, ``model.replay_buffer`` and ``model.max_context`` are read
+    :param n_tasks: largest number of tasks to evaluate (at least 2)
+    :param n_contexts: resampled contexts per task (at least 2, for the within-task variance)
+    :param context_size: transitions per context (default ``model.max_context``)
+    :param n_heldout: held-out transitions scored by the decoders per context
+    :param seed: seed of the draws (None: numpy's global RNG, advanced by the call)
+    :return: the metrics above, keyed by name (see ``BELIEF_METRICS``)
+    """
+    embedding: EmbeddingModel | None = getattr(model, "embedding", None)
+    if embedding is None:
+        raise ValueError(
+            "belief_diagnostics needs a model with a task embedding: this one has none (use_embedding=False, the NoEmb "
+            "ablation), so there is no belief to diagnose."
+        )
+    k = int(model.max_context if context_size is None else context_size)
+    if k < 1:
+        raise ValueError(f"context_size must be >= 1 (transitions per context), got {k}.")
+    if n_heldout < 1:
+        raise ValueError(f"n_heldout must be >= 1 (held-out transitions per context), got {n_heldout}.")
+    if n_tasks < 2 or n_contexts < 2:
+        raise ValueError(
+            f"belief_diagnostics needs n_tasks >= 2 (between-task and other-task metrics) and n_contexts >= 2 "
+            f"(within-task variance), got n_tasks={n_tasks}, n_contexts={n_contexts}."
+        )
+    available = model.replay_buffer.task_ids()
+    if len(available) < 2:
+        raise ValueError(
+            f"belief_diagnostics needs data of at least 2 tasks in the replay buffer (the between-task and other-task "
+            f"metrics compare tasks), got {len(available)} (tasks with data: {available.tolist()}). Collect more "
+            "episodes first (each trial of the env is one task), or load a replay buffer."
+        )
+    tasks = _spread_tasks(available, n_tasks)
+    n_t, n_c = len(tasks), n_contexts
+
+    saved_rng = None
+    if seed is not None:
+        saved_rng = np.random.get_state()
+        np.random.seed(seed)
+    try:
+        rows = np.repeat(tasks, n_c)  # task-major: row t * n_c + j is context j of task t
+        context = model.replay_buffer.sample_tasks(rows, k).transitions()
+        held_out = model.replay_buffer.sample_tasks(rows, n_heldout).transitions()
+    finally:
+        if saved_rng is not None:
+            np.random.set_state(saved_rng)
+
+    encoder = embedding.encoder
+    with th.no_grad():
+        mask = th.ones(context.shape[0], k, 1, device=context.device)
+        feature_sum, count = encoder.context_sum(context, mask)
+        mu, sigma = encoder.posterior(feature_sum, count)  # [n_t * n_c, latent]
+        kl = kl_to_standard_normal(mu, sigma).mean()
+
+        mu_tasks = mu.reshape(n_t, n_c, -1)
+        within_var = mu_tasks.var(dim=1)  # [n_t, latent], unbiased over contexts
+        between_var = mu_tasks.mean(dim=1).var(dim=0)  # [latent], unbiased over tasks
+
+        # z of the own context, of the same-index context of the next task, and the prior mean, for each held-out row
+        z_other = mu_tasks.roll(shifts=1, dims=0).reshape_as(mu)
+        z = th.stack([mu, z_other, th.zeros_like(mu)]).unsqueeze(2).expand(-1, -1, n_heldout, -1)
+        log_p_r, log_p_s = embedding.log_likelihood(held_out.unsqueeze(0).expand(3, -1, -1, -1), z)
+        reward_nll = -log_p_r.mean(dim=(1, 2))  # own, other, prior
+        state_nll = -log_p_s.mean(dim=(1, 2)) / embedding.obs_dim
+
+    within = float(within_var.mean())
+    sigma_mean = float(sigma.mean())
+    mu_within_std = within**0.5
+    r_own, r_other, r_prior = (float(x) for x in reward_nll)
+    s_own, s_other, s_prior = (float(x) for x in state_nll)
+    return {
+        "kl": float(kl),
+        "sigma": sigma_mean,
+        "mu_within_std": mu_within_std,
+        "sigma_over_within": _ratio(sigma_mean, mu_within_std),
+        "between_within_ratio": _ratio(float(between_var.sum()), float(within_var.mean(dim=0).sum())),
+        "reward_nll_own": r_own,
+        "reward_nll_other": r_other,
+        "reward_nll_prior": r_prior,
+        "reward_gain": r_prior - r_own,
+        "reward_other_gap": r_other - r_own,
+        "state_nll_own": s_own,
+        "state_nll_other": s_other,
+        "state_nll_prior": s_prior,
+        "state_gain": s_prior - s_own,
+        "state_other_gap": s_other - s_own,
+    }

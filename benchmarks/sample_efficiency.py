@@ -24,12 +24,10 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch as th
-import yaml
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -49,36 +47,14 @@ from sb3_elue.baselines import (
 )
 from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
 from sb3_elue.demo import ENV_ID as POINT_GOAL, POINT_GOAL_HYPERPARAMS
+from sb3_elue.hyperparams import zoo_entry
 from sb3_elue.plots import new_figure, save_figure
 
-ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"
-ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "callback")
 POINT_FAMILIES = (POINT_GOAL, "sb3_elue/PointRotation-v0")  # the small-network settings of the point robot
 EPISODES_PER_TASK = 3  # the paper's first- and third-episode axes
 SACENT_COEF = 0.01  # ELUE-SACent: SAC's entropy on actions weighted as the bottleneck was (bottleneck_coef 0.01)
 TEST_SEED_OFFSET = 1000  # eval envs' seeds, away from the training workers' seed + i
 EVAL_SEED = 2000  # reset seed of the first test task's trial (task i: EVAL_SEED + i), the same for every method
-
-
-def zoo_entry(algo: str, env_id: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """
-    Constructor arguments and ``env_kwargs`` of ``env_id``'s entry (or ``default``) in ``zoo_configs/<algo>.yml``.
-
-    :param algo: the YAML's name ("elue", "pearl")
-    :param env_id: the env id
-    :return: (hyperparameters without the zoo's own keys, env_kwargs); empty when the file does not exist
-    """
-    path = ZOO_CONFIGS / f"{algo}.yml"
-    if not path.exists():
-        return {}, {}
-    with open(path) as file:
-        entries = yaml.safe_load(file)
-    entry = dict(entries.get(env_id, entries.get("default", {})))
-    env_kwargs = dict(entry.get("env_kwargs") or {})
-    hyperparams = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS}
-    if isinstance(hyperparams.get("policy_kwargs"), str):
-        hyperparams["policy_kwargs"] = eval(hyperparams["policy_kwargs"])  # as the zoo reads it
-    return hyperparams, env_kwargs
 
 
 def task_kwargs(env_id: str) -> dict[str, Any]:

@@ -1,5 +1,8 @@
-"""ELUE learns on PointGoal: after a short meta-train, held-out first-episode returns beat the untrained model and
-the same model with its belief held at the prior (the paper's NoBelUpdate)."""
+"""
+ELUE learns, on a fixed seed, where its belief is needed: on PointGoal (tasks differ in the reward) and on
+PointRotation (tasks differ only in the dynamics), held-out first-episode returns beat the untrained model and the
+same model with its belief held at the prior (the paper's NoBelUpdate). Every trial starts from a seeded reset.
+"""
 
 import pytest
 import torch as th
@@ -7,9 +10,14 @@ import torch as th
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.demo import ENV_ID, POINT_GOAL_HYPERPARAMS
+from sb3_elue.hyperparams import zoo_entry
 
 TRAIN_STEPS = 10_000
 N_TEST_TASKS = 10
+ROTATION_ID = "sb3_elue/PointRotation-v0"
+ROTATION_STEPS = 5_000
+ROTATION_TEST_TASKS = 24
+EVAL_SEED = 2000
 
 
 @pytest.fixture(scope="module")
@@ -20,17 +28,39 @@ def threads():
     th.set_num_threads(previous)
 
 
+def first_episode_returns(model: ELUE, env_id: str, n_tasks: int) -> tuple[float, float]:
+    """Mean first-episode return on ``n_tasks`` held-out tasks: with the online belief, and with it at the prior."""
+    test_env = make_meta_vec_env(env_id, split="test", seed=1)
+    online = evaluate_meta(model, test_env, n_tasks, episodes_per_task=1, seed=EVAL_SEED)
+    prior = evaluate_meta(model, test_env, n_tasks, episodes_per_task=1, belief="prior", seed=EVAL_SEED)
+    return float(online.mean[0]), float(prior.mean[0])
+
+
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_meta_training_beats_untrained_and_prior_belief(threads):
     model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
-    test_env = make_meta_vec_env(ENV_ID, split="test", seed=1)
-    untrained = evaluate_meta(model, test_env, N_TEST_TASKS, episodes_per_task=1)
+    untrained, _ = first_episode_returns(model, ENV_ID, N_TEST_TASKS)
 
     model.learn(TRAIN_STEPS)
-    online = evaluate_meta(model, test_env, N_TEST_TASKS, episodes_per_task=1)
-    prior = evaluate_meta(model, test_env, N_TEST_TASKS, episodes_per_task=1, belief="prior")
+    online, prior = first_episode_returns(model, ENV_ID, N_TEST_TASKS)
 
-    first_untrained, first_online, first_prior = untrained.mean[0], online.mean[0], prior.mean[0]
-    report = f"first-episode return: untrained {first_untrained:.2f}, online {first_online:.2f}, prior {first_prior:.2f}"
-    assert first_online > first_untrained + 3.0, report
-    assert first_online > first_prior + 1.0, report
+    report = f"first-episode return: untrained {untrained:.2f}, online {online:.2f}, prior {prior:.2f}"
+    assert online > untrained + 3.0, report
+    assert online > prior + 1.0, report
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_belief_learns_the_dynamics_on_point_rotation(threads):
+    """The task shows only in (s, a, s'): the belief must come from the next-state half of the embedding."""
+    hyperparams, env_kwargs = zoo_entry("elue", ROTATION_ID)
+    model = ELUE("BeliefPolicy", make_meta_vec_env(ROTATION_ID, seed=0, **env_kwargs), seed=0, **hyperparams)
+    untrained, _ = first_episode_returns(model, ROTATION_ID, ROTATION_TEST_TASKS)
+
+    model.learn(ROTATION_STEPS)
+    online, prior = first_episode_returns(model, ROTATION_ID, ROTATION_TEST_TASKS)
+
+    report = f"first-episode return: untrained {untrained:.2f}, online {online:.2f}, prior {prior:.2f}"
+    assert online > untrained + 6.0, report
+    assert online > prior + 6.0, report

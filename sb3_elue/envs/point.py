@@ -72,7 +72,7 @@ def make_point_goal(
     max_episode_steps: int = 20,
     task_sampling: TaskSampling = "uniform",
     num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
+    num_test_tasks: int = 24,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/PointGoal-v0``. ``task_seed`` fixes the benchmark's task lists (train and test are drawn together,

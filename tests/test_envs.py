@@ -21,7 +21,7 @@ from sb3_elue.envs import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY, TRANSITI
 from sb3_elue.envs.meta_env import split_transition
 from sb3_elue.envs.metaworld import ML1_ENV_NAMES, make_ml1, make_ml10
 from sb3_elue.envs.mujoco import ANT_DIRECTIONS, make_ant_fwd_back, make_half_cheetah_vel, make_humanoid_dir
-from sb3_elue.envs.point import PointGoalEnv, make_point_goal
+from sb3_elue.envs.point import PointGoalEnv, make_point_goal, make_point_rotation
 
 EPISODE_STEPS = 15  # short episodes keep the contract checks fast
 
@@ -299,7 +299,8 @@ def test_bad_split(family):
         (lambda n: make_ml1("reach-v3", num_tasks=n), 51, 50),
         (lambda n: make_half_cheetah_vel(num_tasks=n), 41, 40),
         (lambda n: make_ant_fwd_back(num_tasks=n), 3, 2),
-        (lambda n: make_point_goal(split="test", num_tasks=n), 11, 10),
+        (lambda n: make_point_goal(split="test", num_tasks=n), 25, 24),
+        (lambda n: make_point_rotation(split="test", num_tasks=n), 25, 24),
     ],
 )
 def test_too_many_tasks(make, num_tasks, available):
@@ -352,3 +353,19 @@ def test_make_meta_vec_env_passes_max_episode_steps_to_the_factory():
     vec.reset()
     lengths = [t + 1 for t in range(60) if vec.step(np.zeros((1, 2)))[2][0]]
     assert lengths[0] == 50
+
+
+def test_point_rotation_tasks_differ_in_dynamics_only():
+    train, test = make_point_rotation(split="train"), make_point_rotation(split="test")
+    assert not set(map(float, train.tasks)) & set(map(float, test.tasks))
+    action = np.array([1.0, 0.0], dtype=np.float32)
+    moves, rewards_at_same_point = [], []
+    for task in (0, 1):
+        train.reset(options={"task": task})
+        obs, reward, *_ = train.step(action)
+        angle = float(train.tasks[task])
+        np.testing.assert_allclose(obs["observation"], 0.1 * np.array([np.cos(angle), np.sin(angle)]), atol=1e-6)
+        moves.append(obs["observation"])
+        rewards_at_same_point.append(-float(np.linalg.norm(obs["observation"] - np.array([1.0, 0.0]))))
+        assert reward == pytest.approx(rewards_at_same_point[-1], abs=1e-6)  # one reward function for every task
+    assert not np.allclose(moves[0], moves[1])

@@ -72,7 +72,7 @@ def belief_diagnostics(
     - ``kl``: mean KL(q(z | c) || N(0, I)) in nats, summed over latent dimensions;
     - ``sigma``: mean posterior standard deviation (over contexts and latent dimensions);
     - ``mu_within_std``: sqrt of the mean (over tasks and latent dimensions) variance of mu across one task's contexts;
-    - ``sigma_over_within``: ``sigma / mu_within_std``: near or above 1 is calibrated, far below 1 over-confident
+    - ``sigma_over_within``: ``sigma / mu_within_std``: near 1 is calibrated, above 1 cautious, far below 1 over-confident
       (+inf when mu does not move at all);
     - ``between_within_ratio``: variance across tasks of each task's mean mu over the mean within-task variance (both
       summed over latent dimensions). About ``1 / n_contexts`` when mu carries no task information (the per-task means
@@ -95,7 +95,7 @@ def belief_diagnostics(
 
     Cost: one encoder pass over ``n_tasks * n_contexts * context_size`` transitions and three passes of each decoder
     over ``n_tasks * n_contexts * n_heldout`` (on one CPU thread at the defaults: ~3 ms with PointGoal's demo networks,
-    ~30 ms with the library's default networks on Meta-World's 39-dim states and k = 64).
+    20 to 30 ms with the library's default networks on Meta-World's 39-dim states and k = 64).
 
     :param model: an ELUE model with an embedding (``use_embedding=True``) and data of at least 2 tasks in its replay
         buffer; only ``model.embedding``, ``model.replay_buffer`` and ``model.max_context`` are read

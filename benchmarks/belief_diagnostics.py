@@ -1,0 +1,149 @@
+"""Belief diagnostics of a saved ELUE model: is its belief broken (over-confident, uninformative, unused) or slow?
+
+    python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
+        [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--replay-buffer PATH] [--json OUT]
+
+The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
+loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or filled by running the model's own
+(stochastic) policy for ``--steps`` env steps, belief carried as in training. The collection is ``learn`` with
+``learning_starts=0`` and ``gradient_steps=0``: SB3 then never calls ``train``, and the parameters are checked to be
+unchanged afterwards. Then ``sb3_elue.elue.diagnostics.belief_diagnostics`` runs, and the metrics are printed with
+a healthy range each (see docs/diagnostics.md) and optionally written as JSON.
+"""
+
+import argparse
+import json
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch as th
+
+from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
+
+DEFAULT_STEPS = 2000
+
+# One line per metric: what a healthy belief gives (reasoned in docs/diagnostics.md).
+HEALTHY: dict[str, str] = {
+    "kl": "about 1 to log(train tasks) + 2 nats; ~0: belief unused (collapse); >> log(tasks): encodes context noise",
+    "sigma": "in (0, 1]; judge it against mu_within_std, not alone; ~1 with low between_within_ratio: collapse",
+    "mu_within_std": "small next to the spread of mu across tasks (see between_within_ratio)",
+    "sigma_over_within": ">= ~0.5 (1: calibrated, > 1: cautious); << 1 (e.g. 0.06): over-confident",
+    "between_within_ratio": ">= ~4 separates tasks from one context; ~1/contexts (floor): mu carries no task",
+    "reward_nll_own": "nats per transition; lower is better; floor -5.08 (decoder std at exp(-6))",
+    "reward_nll_other": ">= reward_nll_own",
+    "reward_nll_prior": ">= reward_nll_own",
+    "reward_gain": "> 0; large values can also mean z = 0 is off-distribution for the decoder",
+    "reward_other_gap": "> 0 (>~0.1) where rewards depend on the task; ~0: reward decoder ignores the belief",
+    "state_nll_own": "nats per transition and state dim; floor -5.08",
+    "state_nll_other": ">= state_nll_own",
+    "state_nll_prior": ">= state_nll_own",
+    "state_gain": "> 0 only means something with other_gap > 0 too; ~0 where dynamics do not depend on the task",
+    "state_other_gap": "> 0 where dynamics depend on the task; ~0 expected otherwise (e.g. PointGoal)",
+}
+
+
+def parameter_snapshot(model: ELUE) -> dict[str, th.Tensor]:
+    return {name: tensor.detach().clone() for name, tensor in model.policy.state_dict().items()}
+
+
+def collect(model: ELUE, steps: int) -> None:
+    """``steps`` env steps with the model's own policy into its replay buffer, without any gradient step."""
+    saved = model.learning_starts, model.gradient_steps
+    before = parameter_snapshot(model)
+    model.learning_starts, model.gradient_steps = 0, 0  # act with the policy; SB3 skips train() at gradient_steps 0
+    try:
+        model.learn(steps, reset_num_timesteps=True)
+    finally:
+        model.learning_starts, model.gradient_steps = saved
+    after = model.policy.state_dict()
+    changed = [name for name, tensor in before.items() if not th.equal(tensor, after[name])]
+    if changed:
+        raise RuntimeError(f"collection changed parameters {changed[:5]}: the diagnostics would not be of the saved model.")
+
+
+def format_table(metrics: dict[str, float]) -> str:
+    lines = [f"{'metric':<22} {'value':>10}   healthy"]
+    for name in BELIEF_METRICS:
+        lines.append(f"{name:<22} {metrics[name]:>10.4f}   {HEALTHY[name]}")
+    return "\n".join(lines)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", required=True, help="saved ELUE model (.zip)")
+    parser.add_argument("--env", required=True, help="env id of the model's family, e.g. sb3_elue/PointGoal-v0")
+    parser.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict of env arguments")
+    parser.add_argument(
+        "--steps", type=int, default=None, help=f"env steps to collect (default {DEFAULT_STEPS}; 0 with --replay-buffer)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the env, the collection and the draws")
+    parser.add_argument("--tasks", type=int, default=8, help="tasks evaluated (at most)")
+    parser.add_argument("--contexts", type=int, default=8, help="resampled contexts per task")
+    parser.add_argument("--context-size", type=int, default=None, help="transitions per context (default max_context)")
+    parser.add_argument("--heldout", type=int, default=16, help="held-out transitions scored per context")
+    parser.add_argument("--replay-buffer", default=None, help="replay buffer file (model.save_replay_buffer)")
+    parser.add_argument("--device", default="cpu", help="torch device")
+    parser.add_argument("--json", default=None, help="also write the metrics and the settings to this JSON file")
+    return parser.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> dict[str, float]:
+    args = parse_args(argv)
+    env = make_meta_vec_env(args.env, seed=args.seed, **args.env_kwargs)
+    model = ELUE.load(args.model, env=env, device=args.device)
+    model.set_random_seed(args.seed)
+    if args.replay_buffer is not None:
+        model.load_replay_buffer(args.replay_buffer)
+    steps = args.steps if args.steps is not None else (0 if args.replay_buffer is not None else DEFAULT_STEPS)
+    if steps > 0:
+        collect(model, steps)
+    tasks = model.replay_buffer.task_ids()
+    context_size = model.max_context if args.context_size is None else args.context_size
+
+    start = time.perf_counter()
+    metrics = belief_diagnostics(model, args.tasks, args.contexts, context_size, n_heldout=args.heldout, seed=args.seed)
+    elapsed_ms = 1000 * (time.perf_counter() - start)
+    n_evaluated = min(len(tasks), args.tasks)
+    source = "loaded" if args.replay_buffer is not None else "collected"
+    if args.replay_buffer is not None and steps > 0:
+        source += f" + {steps} steps collected"
+    print(
+        f"{args.model} on {args.env}: {model.replay_buffer.size()} transitions of {len(tasks)} tasks ({source}); "
+        f"{n_evaluated} tasks x {args.contexts} contexts of {context_size} transitions, {elapsed_ms:.1f} ms"
+    )
+    if n_evaluated < args.tasks:
+        print(f"note: only {n_evaluated} tasks hold data (asked for {args.tasks}); collect more steps for more tasks")
+    print(
+        f"without task information between_within_ratio is ~1/contexts = {1 / args.contexts:.3f}; "
+        f"log(tasks with data) = {math.log(len(tasks)):.2f} nats"
+    )
+    print(format_table(metrics))
+
+    if args.json is not None:
+        report: dict[str, Any] = {
+            "model": args.model,
+            "env": args.env,
+            "env_kwargs": args.env_kwargs,
+            "seed": args.seed,
+            "steps_collected": steps,
+            "replay_buffer": args.replay_buffer,
+            "tasks_with_data": len(tasks),
+            "tasks_evaluated": int(n_evaluated),
+            "contexts": args.contexts,
+            "context_size": int(context_size),
+            "heldout": args.heldout,
+            "transitions": int(model.replay_buffer.size()),
+            "elapsed_ms": elapsed_ms,
+            "metrics": {name: (value if np.isfinite(value) else str(value)) for name, value in metrics.items()},
+        }
+        with open(args.json, "w") as file:
+            json.dump(report, file, indent=1)
+        print(f"wrote {args.json}")
+    return metrics
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,158 @@
+"""belief_diagnostics (sb3_elue/elue/diagnostics.py) and its CLI benchmarks/belief_diagnostics.py."""
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
+from sb3_elue.elue.embedding import embedding_loss
+from tiny import TINY
+
+ENV_ID = "sb3_elue/PointGoal-v0"
+ROOT = Path(__file__).resolve().parents[1]
+
+# The behavioural check's embedding: TINY's RL networks, the demo's encoder and decoders and context. With TINY's
+# own (max_context 8, f and g [32]) the posterior collapses to the prior within 1000 steps on random-action data.
+EMBEDDING = dict(
+    max_context=20,
+    learning_rate=1e-3,
+    policy_kwargs=dict(net_arch=[32, 32], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64], representation_dim=16),
+)
+
+
+def collected_model(steps: int, **kwargs) -> ELUE:
+    """A tiny untrained ELUE with ``steps`` random-action steps of PointGoal in its buffer (no gradient step)."""
+    model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **{**TINY, **kwargs})
+    model.learning_starts, model.gradient_steps = steps, 0
+    model.learn(steps)
+    return model
+
+
+def parameters(model: ELUE) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+
+def load_cli():
+    spec = importlib.util.spec_from_file_location("belief_diagnostics_cli", ROOT / "benchmarks" / "belief_diagnostics.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def model() -> ELUE:
+    return collected_model(400)
+
+
+def test_keys_finite_and_consistent(model):
+    before = parameters(model).clone()
+    torch_rng = th.get_rng_state()
+    metrics = belief_diagnostics(model)
+    assert list(metrics) == list(BELIEF_METRICS)
+    assert all(type(value) is float and math.isfinite(value) for value in metrics.values()), metrics
+    assert metrics["reward_gain"] == metrics["reward_nll_prior"] - metrics["reward_nll_own"]
+    assert metrics["reward_other_gap"] == metrics["reward_nll_other"] - metrics["reward_nll_own"]
+    assert metrics["state_gain"] == metrics["state_nll_prior"] - metrics["state_nll_own"]
+    assert metrics["sigma_over_within"] == pytest.approx(metrics["sigma"] / metrics["mu_within_std"])
+    assert 0.0 < metrics["sigma"] <= 1.0 + 1e-6 and metrics["kl"] >= 0.0
+    assert th.equal(before, parameters(model)), "the diagnostics must not change the parameters"
+    assert th.equal(torch_rng, th.get_rng_state()), "torch's RNG is not used"
+    # Other sizes, and fewer tasks than asked for
+    small = belief_diagnostics(model, n_tasks=2, n_contexts=3, context_size=3, n_heldout=2)
+    assert all(math.isfinite(value) for value in small.values())
+    assert all(math.isfinite(value) for value in belief_diagnostics(model, n_tasks=100).values())
+
+
+def test_seed_reproducible_and_leaves_numpy_rng():
+    model = collected_model(200)
+    state = np.random.get_state()
+    first = belief_diagnostics(model, seed=3)
+    after = np.random.get_state()
+    assert np.array_equal(state[1], after[1]) and state[2] == after[2], "with a seed numpy's global state is restored"
+    assert belief_diagnostics(model, seed=3) == first
+    belief_diagnostics(model)
+    assert not np.array_equal(np.random.get_state()[1], state[1]), "without a seed the global RNG advances"
+
+
+def test_errors(model):
+    no_embedding = collected_model(100, use_embedding=False)
+    with pytest.raises(ValueError, match="use_embedding=False"):
+        belief_diagnostics(no_embedding)
+    one_task = collected_model(40)  # one trial: 2 episodes of 20 steps of one task
+    assert len(one_task.replay_buffer.task_ids()) == 1
+    with pytest.raises(ValueError, match="at least 2 tasks"):
+        belief_diagnostics(one_task)
+    empty = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **TINY)
+    with pytest.raises(ValueError, match="got 0"):
+        belief_diagnostics(empty)
+    for kwargs in (dict(n_tasks=1), dict(n_contexts=1), dict(context_size=0), dict(n_heldout=0)):
+        with pytest.raises(ValueError, match=">= "):
+            belief_diagnostics(model, **kwargs)
+
+
+def train_embedding_on_rewards(model: ELUE, steps: int) -> None:
+    """
+    Embedding-only steps on the reward and KL terms of ELUE's embedding loss, contexts as in ELUE's embedding step.
+    The next-state term is left out: PointGoal's dynamics do not depend on the task, and with that term (as the
+    paper writes it) the belief takes thousands of steps to carry the goal (measured: docs/diagnostics.md).
+    """
+    assert model.embedding is not None
+    k = model.max_context
+    for _ in range(steps):
+        tasks = model.replay_buffer.task_ids()
+        context = model.replay_buffer.sample_tasks(tasks, k).transitions()
+        sizes = th.randint(1, k + 1, (len(tasks), 1))
+        mask = (th.arange(k).unsqueeze(0) < sizes).float().unsqueeze(-1)
+        result = embedding_loss(model.embedding, context, mask, model.kl_weight)
+        model.embedding.optimizer.zero_grad()
+        (result.reward_nll + model.kl_weight * result.kl).backward()
+        model.embedding.optimizer.step()
+
+
+def test_trained_embedding_carries_the_task():
+    model = collected_model(800, **EMBEDDING)
+    untrained = belief_diagnostics(model, seed=0)
+    train_embedding_on_rewards(model, 1000)
+    trained = belief_diagnostics(model, seed=0)
+    assert abs(untrained["reward_other_gap"]) < 0.05, untrained  # a random encoder's belief is noise to the decoder
+    assert trained["reward_gain"] > 0.0, trained
+    assert trained["reward_other_gap"] > 0.0, trained
+    assert trained["between_within_ratio"] > untrained["between_within_ratio"], (untrained, trained)
+
+
+def test_cli_end_to_end(tmp_path, capsys):
+    cli = load_cli()
+    model = collected_model(200)
+    model.save(tmp_path / "model")
+    model.save_replay_buffer(tmp_path / "buffer")
+    before = parameters(model)
+    out = tmp_path / "report.json"
+
+    args = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--seed", "1", "--tasks", "4", "--contexts", "4"]
+    metrics = cli.main([*args, "--steps", "240", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert all(name in printed for name in BELIEF_METRICS) and "healthy" in printed
+    report = json.loads(out.read_text())
+    assert report["metrics"] == metrics and report["steps_collected"] == 240 and report["tasks_with_data"] >= 2
+    assert report["transitions"] == 240
+
+    # From the saved buffer: the same numbers as belief_diagnostics on the model that wrote it
+    from_buffer = cli.main([*args, "--replay-buffer", str(tmp_path / "buffer.pkl"), "--env-kwargs", '{"num_tasks": 40}'])
+    assert from_buffer == belief_diagnostics(model, 4, 4, seed=1)
+    assert th.equal(before, parameters(ELUE.load(tmp_path / "model.zip")))
+
+
+def test_cli_collection_changes_no_parameter():
+    cli = load_cli()
+    model = collected_model(40)
+    before, settings = parameters(model).clone(), (model.learning_starts, model.gradient_steps)
+    cli.collect(model, 200)
+    assert model.replay_buffer.size() == 240 and len(model.replay_buffer.task_ids()) >= 2
+    assert th.equal(before, parameters(model)) and (model.learning_starts, model.gradient_steps) == settings

@@ -2,7 +2,7 @@
 
 import copy
 import math
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import torch as th
@@ -18,6 +18,8 @@ from sb3_elue.envs.meta_env import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY,
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as SB3's SAC actor
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+BottleneckReduction = Literal["sum", "mean"]
+BOTTLENECK_REDUCTIONS = ("sum", "mean")
 
 
 def check_meta_observation_space(observation_space: spaces.Space) -> spaces.Box:
@@ -100,6 +102,8 @@ class BottleneckNet(nn.Module):
     :param activation_fn: activation
     :param use_bottleneck: False gives a plain MLP
     :param ensemble_size: None for one network, n for n networks batched together
+    :param bottleneck_reduction: log p(w) summed over w's dimensions (``"sum"``, the paper's density) or averaged
+        (``"mean"``, the authors' code: at the same beta, ``1 / width`` of the penalty per dimension)
     """
 
     def __init__(
@@ -113,10 +117,14 @@ class BottleneckNet(nn.Module):
         activation_fn: type[nn.Module],
         use_bottleneck: bool = True,
         ensemble_size: int | None = None,
+        bottleneck_reduction: BottleneckReduction = "sum",
     ):
         super().__init__()
+        if bottleneck_reduction not in BOTTLENECK_REDUCTIONS:
+            raise ValueError(f"bottleneck_reduction must be one of {BOTTLENECK_REDUCTIONS}, got {bottleneck_reduction!r}.")
         self.use_bottleneck = use_bottleneck
         self.ensemble_size = ensemble_size
+        self.bottleneck_reduction = bottleneck_reduction
 
         def mlp(in_dim: int, out_dim: int, arch: list[int]) -> nn.Sequential:
             if ensemble_size is None:
@@ -131,6 +139,7 @@ class BottleneckNet(nn.Module):
                 f"bottleneck_layer must be in [1, {len(net_arch)}] for net_arch={net_arch}, got {bottleneck_layer}."
             )
         width = bottleneck_dim or net_arch[bottleneck_layer - 1]
+        self.width = width
         self.trunk = mlp(input_dim + belief_dim, 2 * width, net_arch[:bottleneck_layer])
         self.head = mlp(width + input_dim, output_dim, net_arch[bottleneck_layer:])
 
@@ -153,6 +162,8 @@ class BottleneckNet(nn.Module):
     ) -> tuple[th.Tensor, th.Tensor | None]:
         """Draw w (or take its mean) and compute the output from (w, inputs)."""
         w, log_p = squashed_gaussian_sample(mu, log_std, sample)
+        if self.bottleneck_reduction == "mean":
+            log_p = log_p / self.width
         if self.ensemble_size is not None:
             inputs = inputs.expand(self.ensemble_size, *inputs.shape)
         return self.head(th.cat([w, inputs], dim=-1)), log_p
@@ -263,6 +274,7 @@ class BeliefPolicy(MetaPolicy):
     :param decoder_arch: hidden layers of each decoder
     :param bottleneck_layer: the bottleneck follows this many hidden layers of pi, Q and V
     :param bottleneck_dim: size of w (None: the width of the layer it follows)
+    :param bottleneck_reduction: log p(w) in the losses summed (``"sum"``) or averaged (``"mean"``) over w's dimensions
     :param use_bottleneck: False for the SAC-entropy ablation (plain MLPs)
     :param use_embedding: False for the NoEmb ablation (no encoder: networks see the state alone)
     :param online_belief_limit: transitions after which the online belief is fixed (None: never)
@@ -285,6 +297,7 @@ class BeliefPolicy(MetaPolicy):
         decoder_arch: list[int] | None = None,
         bottleneck_layer: int = 2,
         bottleneck_dim: int | None = 64,
+        bottleneck_reduction: BottleneckReduction = "sum",
         use_bottleneck: bool = True,
         use_embedding: bool = True,
         online_belief_limit: int | None = 64,
@@ -314,6 +327,7 @@ class BeliefPolicy(MetaPolicy):
         self.decoder_arch = decoder_arch or [300, 300]
         self.bottleneck_layer = bottleneck_layer
         self.bottleneck_dim = bottleneck_dim
+        self.bottleneck_reduction = bottleneck_reduction
         self.use_bottleneck = use_bottleneck
         self.use_embedding = use_embedding
         self.online_belief_limit = online_belief_limit
@@ -343,6 +357,7 @@ class BeliefPolicy(MetaPolicy):
                 net_arch=arch[key],
                 bottleneck_layer=bottleneck_layer,
                 bottleneck_dim=bottleneck_dim,
+                bottleneck_reduction=bottleneck_reduction,
                 activation_fn=activation_fn,
                 use_bottleneck=use_bottleneck,
             )
@@ -371,6 +386,7 @@ class BeliefPolicy(MetaPolicy):
             decoder_arch=self.decoder_arch,
             bottleneck_layer=self.bottleneck_layer,
             bottleneck_dim=self.bottleneck_dim,
+            bottleneck_reduction=self.bottleneck_reduction,
             use_bottleneck=self.use_bottleneck,
             use_embedding=self.use_embedding,
             online_belief_limit=self.online_belief_limit,

@@ -81,6 +81,27 @@ def test_belief_is_fixed_after_the_online_limit():
     assert state[1][0, 0] == 5
 
 
+def test_sliding_window_belief_is_the_encoder_on_the_last_transitions():
+    """With online_belief_window, the running belief equals encoding the window's transitions afresh (O(1) steps)."""
+    window = 7
+    model = tiny_model(policy_kwargs={**TINY["policy_kwargs"], "online_belief_limit": window, "online_belief_window": True})
+    encoder = model.policy.encoder
+    vec = make_meta_vec_env(ENV_ID, n_envs=1, seed=0, episodes_per_task=3)
+    obs, state, seen, longest = vec.reset(), None, [], 0
+    for step in range(65):  # 3 episodes of 20 steps make a trial: the ring wraps several times, then a new task
+        if obs[NEW_TASK_KEY][0, 0] > 0.5:
+            longest, seen = max(longest, len(seen)), []
+        else:
+            seen.append(th.as_tensor(obs[TRANSITION_KEY][0]))
+        action, state = model.predict(obs, state=state)
+        assert int(state[1][0, 0]) == min(len(seen), window), step
+        with th.no_grad():
+            expected = encoder.features(th.stack(seen[-window:])).sum(dim=0) if seen else th.zeros(encoder.representation_dim)
+        np.testing.assert_allclose(state[0][0], expected.numpy(), rtol=1e-5, atol=1e-5)
+        obs, *_ = vec.step(action)
+    assert longest > 2 * window and 0 < len(seen) < window  # wrapped, then reset by the new task
+
+
 def test_save_load_same_actions_and_learning_continues(tmp_path):
     model = tiny_model()
     model.learn(100)

@@ -10,7 +10,7 @@ from sb3_elue.envs.meta_env import NEW_TASK_KEY, TRANSITION_KEY
 
 MIN_SIGMA = 1e-4  # keeps log(sigma) and the KL finite
 
-BeliefState = tuple[np.ndarray, np.ndarray]  # (running sum of f(c) [n, repr], count [n, 1])
+BeliefState = tuple[np.ndarray, ...]  # (running sum of f(c) [n, repr], count [n, 1]) and, for a window, (ring, seen)
 
 
 class SetEncoder(nn.Module):
@@ -85,32 +85,77 @@ class SetEncoder(nn.Module):
 def update_belief_state(
     encoder: SetEncoder,
     observation: dict[str, th.Tensor],
-    state: BeliefState | tuple[th.Tensor, th.Tensor] | None,
+    state: BeliefState | tuple[th.Tensor, ...] | None,
     max_transitions: int | None,
-) -> tuple[th.Tensor, th.Tensor]:
+    window: bool = False,
+) -> tuple[th.Tensor, ...]:
     """
     Fold ``observation["transition"]`` into the running belief state (the ONE place where the online belief is
-    updated). ``new_task`` resets it; once ``max_transitions`` transitions are in, the belief is fixed.
+    updated). ``new_task`` resets it.
+
+    Frozen (``window=False``, the paper): the state is (sum of f(c), count); once ``max_transitions`` transitions are
+    in, the belief is fixed. Sliding window (``window=True``, the authors' code): the belief is over the last
+    ``max_transitions`` transitions; the state adds a ring of their f(c) and the number of transitions seen, and a
+    step costs O(1): the new f(c) is added to the sum and the one it replaces in the ring subtracted (the sum is
+    recomputed from the ring each time the ring wraps, so rounding errors do not pile up over a long trial).
 
     :param encoder: the set encoder
     :param observation: batched Dict observation as tensors
-    :param state: running (sum, count) per env, or None for an empty belief
-    :param max_transitions: transitions after which the belief stops changing (None: never)
-    :return: the new (sum, count) as tensors
+    :param state: the running state per env, or None for an empty belief
+    :param max_transitions: transitions after which the belief is fixed, or the window's length (None: never fixed,
+        every transition counts; required with ``window``)
+    :param window: a sliding window instead of a belief fixed after ``max_transitions``
+    :return: the new state as tensors, (sum, count) or (sum, count, ring, seen)
     """
     transitions = observation[TRANSITION_KEY]
-    n_envs = transitions.shape[0]
+    n_envs, device = transitions.shape[0], transitions.device
+    if window and max_transitions is None:
+        raise ValueError("A sliding-window belief needs its length: set online_belief_limit (the window) to an integer.")
     if state is None:
-        feature_sum = th.zeros(n_envs, encoder.representation_dim, device=transitions.device)
-        count = th.zeros(n_envs, 1, device=transitions.device)
+        feature_sum = th.zeros(n_envs, encoder.representation_dim, device=device)
+        count = th.zeros(n_envs, 1, device=device)
     else:
-        feature_sum = th.as_tensor(state[0], dtype=th.float32, device=transitions.device).reshape(n_envs, -1)
-        count = th.as_tensor(state[1], dtype=th.float32, device=transitions.device).reshape(n_envs, 1)
+        feature_sum = th.as_tensor(state[0], dtype=th.float32, device=device).reshape(n_envs, -1)
+        count = th.as_tensor(state[1], dtype=th.float32, device=device).reshape(n_envs, 1)
     new_task = observation[NEW_TASK_KEY].reshape(n_envs, 1) > 0.5
-    feature_sum = th.where(new_task, th.zeros_like(feature_sum), feature_sum)
-    count = th.where(new_task, th.zeros_like(count), count)
+    keep = (~new_task).float()
+    feature_sum, count = feature_sum * keep, count * keep
+    features = encoder.features(transitions)
+    if window:
+        assert max_transitions is not None
+        return _slide_window(feature_sum, count, features, state, keep, max_transitions)
     add = ~new_task
     if max_transitions is not None:
         add = add & (count < max_transitions)
     add_f = add.float()
-    return feature_sum + encoder.features(transitions) * add_f, count + add_f
+    return feature_sum + features * add_f, count + add_f
+
+
+def _slide_window(
+    feature_sum: th.Tensor,
+    count: th.Tensor,
+    features: th.Tensor,
+    state: BeliefState | tuple[th.Tensor, ...] | None,
+    keep: th.Tensor,
+    length: int,
+) -> tuple[th.Tensor, ...]:
+    """The sliding-window step of :func:`update_belief_state` (``keep`` is 0 where a new task starts)."""
+    n_envs, device = features.shape[0], features.device
+    if state is None or len(state) < 4:
+        ring = th.zeros(n_envs, length, features.shape[-1], device=device)
+        seen = th.zeros(n_envs, 1, device=device)
+    else:
+        ring = th.as_tensor(state[2], dtype=th.float32, device=device).reshape(n_envs, length, -1).clone()
+        seen = th.as_tensor(state[3], dtype=th.float32, device=device).reshape(n_envs, 1)
+    ring = ring * keep.unsqueeze(-1)
+    seen = seen * keep
+    rows = th.arange(n_envs, device=device)
+    slot = (seen.squeeze(-1) % length).long()
+    replaced = ring[rows, slot]
+    new = features * keep
+    ring[rows, slot] = new + replaced * (1.0 - keep)
+    feature_sum = feature_sum + (new - replaced) * keep
+    seen = seen + keep
+    wrapped = (seen % length == 0) & (seen > 0)
+    feature_sum = th.where(wrapped, ring.sum(dim=1), feature_sum)
+    return feature_sum, th.clamp(count + keep, max=float(length)), ring, seen

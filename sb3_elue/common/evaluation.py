@@ -204,7 +204,7 @@ class MetaWorldAgent:
         self.policy = model.policy
         self.deterministic = deterministic
         self.deterministic_adaptation = deterministic_adaptation
-        self._state: tuple[th.Tensor, th.Tensor] | None = None  # running (sum of f(c), count) per sub-env
+        self._state: tuple[th.Tensor, ...] | None = None  # running belief state per sub-env (sum of f(c), count, ...)
         self._held: tuple[np.ndarray, ...] | None = None  # (s, a, r, done) of the last step, waiting for s'
         self._fixed_belief: th.Tensor | None = None
 
@@ -221,7 +221,7 @@ class MetaWorldAgent:
         encoder = self.policy.encoder
         if encoder is None or self._state is None:
             return self.policy.empty_belief(n_envs)
-        return encoder.belief(*self._state)
+        return encoder.belief(self._state[0], self._state[1])
 
     def _act(self, states: th.Tensor, belief: th.Tensor, deterministic: bool) -> np.ndarray:
         self.policy.set_training_mode(False)
@@ -248,11 +248,14 @@ class MetaWorldAgent:
                 valid = th.as_tensor(~done, device=states.device).reshape(n_envs, 1)
             new_task = th.full((n_envs, 1), float(self._state is None), device=states.device)
             obs = {OBSERVATION_KEY: states, TRANSITION_KEY: transitions, NEW_TASK_KEY: new_task}
-            feature_sum, count = update_belief_state(encoder, obs, self._state, self.policy.online_belief_limit)
+            limit, window = self.policy.online_belief_limit, self.policy.online_belief_window
+            new_state = update_belief_state(encoder, obs, self._state, limit, window=window)
             if self._state is not None:  # sub-envs without a complete transition keep their belief
-                feature_sum = th.where(valid, feature_sum, self._state[0])
-                count = th.where(valid, count, self._state[1])
-            self._state = (feature_sum, count)
+                new_state = tuple(
+                    th.where(valid.reshape(n_envs, *[1] * (new.dim() - 1)), new, old)
+                    for new, old in zip(new_state, self._state, strict=True)
+                )
+            self._state = new_state
         self._held = None
         return self._act(states, self._belief(n_envs), self.deterministic_adaptation), {}
 

@@ -277,7 +277,10 @@ class BeliefPolicy(MetaPolicy):
     :param bottleneck_reduction: log p(w) in the losses summed (``"sum"``) or averaged (``"mean"``) over w's dimensions
     :param use_bottleneck: False for the SAC-entropy ablation (plain MLPs)
     :param use_embedding: False for the NoEmb ablation (no encoder: networks see the state alone)
-    :param online_belief_limit: transitions after which the online belief is fixed (None: never)
+    :param online_belief_limit: transitions after which the online belief is fixed (None: never), or with
+        ``online_belief_window`` the length of its window
+    :param online_belief_window: the online belief over a sliding window of the last ``online_belief_limit``
+        transitions of the trial (the authors' code) instead of fixed after the first ones (the paper)
     :param n_critics: number of Q networks (min over them)
     :param fused_critics: evaluate the Q networks as one batched ensemble (False: separate networks, same values)
     :param optimizer_class: optimizer of each parameter group
@@ -301,6 +304,7 @@ class BeliefPolicy(MetaPolicy):
         use_bottleneck: bool = True,
         use_embedding: bool = True,
         online_belief_limit: int | None = 64,
+        online_belief_window: bool = False,
         n_critics: int = 2,
         fused_critics: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -331,6 +335,7 @@ class BeliefPolicy(MetaPolicy):
         self.use_bottleneck = use_bottleneck
         self.use_embedding = use_embedding
         self.online_belief_limit = online_belief_limit
+        self.online_belief_window = online_belief_window
         self.n_critics = n_critics
         self.fused_critics = fused_critics
         self.obs_dim = int(state_space.shape[0])
@@ -390,6 +395,7 @@ class BeliefPolicy(MetaPolicy):
             use_bottleneck=self.use_bottleneck,
             use_embedding=self.use_embedding,
             online_belief_limit=self.online_belief_limit,
+            online_belief_window=self.online_belief_window,
             n_critics=self.n_critics,
             fused_critics=self.fused_critics,
             optimizer_class=self.optimizer_class,
@@ -417,14 +423,16 @@ class BeliefPolicy(MetaPolicy):
 
     def belief_from_observation(
         self, obs: PyTorchObs, state: BeliefState | None
-    ) -> tuple[th.Tensor, tuple[th.Tensor, th.Tensor] | None]:
+    ) -> tuple[th.Tensor, tuple[th.Tensor, ...] | None]:
         """The belief after folding in this observation's transition, and the new running state."""
         assert isinstance(obs, dict)
         n = obs[OBSERVATION_KEY].shape[0]
         if self.embedding is None:
             return self.empty_belief(n), None
-        feature_sum, count = update_belief_state(self.embedding.encoder, obs, state, self.online_belief_limit)
-        return self.embedding.encoder.belief(feature_sum, count), (feature_sum, count)
+        new_state = update_belief_state(
+            self.embedding.encoder, obs, state, self.online_belief_limit, window=self.online_belief_window
+        )
+        return self.embedding.encoder.belief(new_state[0], new_state[1]), new_state
 
     # ---------------------------------------------------------------- acting
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -463,7 +471,7 @@ class BeliefPolicy(MetaPolicy):
         actions = self.unscale_action(actions_t.cpu().numpy().reshape((-1, *self.action_space.shape)))  # type: ignore[misc]
         if not vectorized_env:
             actions = actions.squeeze(axis=0)
-        numpy_state = None if new_state is None else (new_state[0].cpu().numpy(), new_state[1].cpu().numpy())
+        numpy_state = None if new_state is None else tuple(part.cpu().numpy() for part in new_state)
         return actions, numpy_state
 
 

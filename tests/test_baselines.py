@@ -195,7 +195,7 @@ def test_rl2_zoo_config_matches_the_defaults():
 
 
 def test_sample_efficiency_benchmark_end_to_end(tmp_path):
-    algos = ["elue", "nobelupdate", "oracle", "rl2", *(["pearl"] if hasattr(sb3_elue, "PEARL") else [])]
+    algos = ["elue", "nobelupdate", "oracle", "sac", "rl2", *(["pearl"] if hasattr(sb3_elue, "PEARL") else [])]
     command = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--env", ENV_ID, "--algos", *algos]
     command += [
         "--steps",
@@ -210,8 +210,10 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
         "2",
         "--out",
         str(tmp_path),
+        "--override",
+        'sac={"learning_starts": 50}',
     ]
-    completed = subprocess.run(command, capture_output=True, text=True, timeout=110, check=False)
+    completed = subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
     assert completed.returncode == 0, completed.stderr[-3000:]
     results = json.loads((tmp_path / "results.json").read_text())
     assert list(results["algos"]) == algos
@@ -220,6 +222,9 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
         assert [point["steps"] for point in run["curve"]] == [0, 150, 300]
         assert np.array(run["curve"][-1]["returns"]).shape == (2, 3)
     assert results["algos"]["nobelupdate"]["runs"][0]["run"] == "elue"  # evaluated on the elue run
+    assert results["overrides"]["sac"] == {"learning_starts": 50} and results["overrides"]["elue"] == {}
+    partial = json.loads((tmp_path / "runs" / "elue_seed0.json").read_text())  # written after every evaluation
+    assert partial["curves"]["nobelupdate"] == results["algos"]["nobelupdate"]["runs"][0]["curve"]
     table = (tmp_path / "results.md").read_text()
     assert all(f"| {results['algos'][name]['label']} |" in table for name in algos)
     assert (tmp_path / "sample_efficiency.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,5 +1,6 @@
 """PEARL's rand-params families (sb3_elue.envs.rand_params): ids, task lists, dynamics-only tasks, the Oracle's vector."""
 
+import functools
 import warnings
 
 import gymnasium as gym
@@ -17,13 +18,12 @@ from sb3_elue.envs.rand_params import (
     RAND_PARAMS,
     HopperRandParamsEnv,
     Walker2dRandParamsEnv,
-    make_hopper_rand_params,
-    make_walker2d_rand_params,
+    make_rand_params,
 )
 
 FAMILIES = {
-    "sb3_elue/HopperRandParams-v0": (HopperRandParamsEnv, make_hopper_rand_params, 11, 41),
-    "sb3_elue/Walker2dRandParams-v0": (Walker2dRandParamsEnv, make_walker2d_rand_params, 17, 65),
+    "sb3_elue/HopperRandParams-v0": (HopperRandParamsEnv, functools.partial(make_rand_params, "hopper"), 11, 41),
+    "sb3_elue/Walker2dRandParams-v0": (Walker2dRandParamsEnv, functools.partial(make_rand_params, "walker2d"), 17, 65),
 }
 IDS = list(FAMILIES)
 

@@ -24,8 +24,8 @@ def register_envs() -> None:
     _register("sb3_elue/HalfCheetahVel-v0", "sb3_elue.envs.mujoco:make_half_cheetah_vel")
     _register("sb3_elue/AntFwdBack-v0", "sb3_elue.envs.mujoco:make_ant_fwd_back")
     _register("sb3_elue/HumanoidDir-v0", "sb3_elue.envs.mujoco:make_humanoid_dir")
-    _register("sb3_elue/HopperRandParams-v0", "sb3_elue.envs.rand_params:make_hopper_rand_params")
-    _register("sb3_elue/Walker2dRandParams-v0", "sb3_elue.envs.rand_params:make_walker2d_rand_params")
+    _register("sb3_elue/HopperRandParams-v0", "sb3_elue.envs.rand_params:make_rand_params", robot="hopper")
+    _register("sb3_elue/Walker2dRandParams-v0", "sb3_elue.envs.rand_params:make_rand_params", robot="walker2d")
 
 
 register_envs()

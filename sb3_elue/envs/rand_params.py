@@ -132,103 +132,46 @@ class Walker2dRandParamsEnv(_RandParamsEnv):
     param_shapes = _param_shapes(nbody=8, nv=9, ngeom=8)
 
 
-def _make_rand_params(
-    family: str,
-    env_cls: type[_RandParamsEnv],
-    split: str,
-    num_tasks: int | None,
-    episodes_per_task: int,
-    seed: int | None,
-    task_seed: int,
-    max_episode_steps: int,
-    task_sampling: TaskSampling,
-    num_train_tasks: int,
-    num_test_tasks: int,
+ROBOTS: dict[str, tuple[str, type[_RandParamsEnv]]] = {
+    "hopper": ("HopperRandParams", HopperRandParamsEnv),
+    "walker2d": ("Walker2dRandParams", Walker2dRandParamsEnv),
+}
+
+
+def make_rand_params(
+    robot: str = "hopper",
+    split: str = "train",
+    num_tasks: int | None = None,
+    episodes_per_task: int = 2,
+    seed: int | None = None,
+    task_seed: int = 0,
+    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+    task_sampling: TaskSampling = "uniform",
+    num_train_tasks: int = 40,
+    num_test_tasks: int = 10,
 ) -> MetaTaskEnv:
+    """
+    ``sb3_elue/HopperRandParams-v0`` (``robot="hopper"``) and ``sb3_elue/Walker2dRandParams-v0`` (``"walker2d"``).
+    ``task_seed`` fixes the benchmark's parameter draws (train and test drawn together, so they never overlap);
+    ``seed`` drives the task sampler.
+
+    :param robot: "hopper" or "walker2d"
+    :param split: "train" or "test"
+    :param num_tasks: how many of the split's tasks to use (default: all of them)
+    :param episodes_per_task: episodes per trial
+    :param seed: task-sampler seed
+    :param task_seed: seed of the benchmark's parameter draw
+    :param max_episode_steps: episode length (PEARL's 200 by default)
+    :param task_sampling: "uniform" or "cycle"
+    :param num_train_tasks: size of the train split (PEARL's 40)
+    :param num_test_tasks: size of the test split (PEARL's 10)
+    """
+    if robot not in ROBOTS:
+        raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}.")
+    family, env_cls = ROBOTS[robot]
     check_split(split)
-    # Train and test are drawn together, so they never overlap.
     drawn = env_cls.sample_tasks(num_train_tasks + num_test_tasks, task_seed)
     pool = drawn[:num_train_tasks] if split == "train" else drawn[num_train_tasks:]
     tasks = take_tasks(pool, num_tasks, family, split)
     env = env_cls(tasks[0], max_episode_steps=max_episode_steps)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
-
-
-def make_hopper_rand_params(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
-) -> MetaTaskEnv:
-    """
-    ``sb3_elue/HopperRandParams-v0``. ``task_seed`` fixes the benchmark's parameter draws; ``seed`` drives the task
-    sampler.
-
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
-    :param task_seed: seed of the benchmark's parameter draw
-    :param max_episode_steps: episode length (PEARL's 200 by default)
-    :param task_sampling: "uniform" or "cycle"
-    :param num_train_tasks: size of the train split (PEARL's 40)
-    :param num_test_tasks: size of the test split (PEARL's 10)
-    """
-    return _make_rand_params(
-        "HopperRandParams",
-        HopperRandParamsEnv,
-        split,
-        num_tasks,
-        episodes_per_task,
-        seed,
-        task_seed,
-        max_episode_steps,
-        task_sampling,
-        num_train_tasks,
-        num_test_tasks,
-    )
-
-
-def make_walker2d_rand_params(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
-) -> MetaTaskEnv:
-    """
-    ``sb3_elue/Walker2dRandParams-v0``. ``task_seed`` fixes the benchmark's parameter draws; ``seed`` drives the task
-    sampler.
-
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
-    :param task_seed: seed of the benchmark's parameter draw
-    :param max_episode_steps: episode length (PEARL's 200 by default)
-    :param task_sampling: "uniform" or "cycle"
-    :param num_train_tasks: size of the train split (PEARL's 40)
-    :param num_test_tasks: size of the test split (PEARL's 10)
-    """
-    return _make_rand_params(
-        "Walker2dRandParams",
-        Walker2dRandParamsEnv,
-        split,
-        num_tasks,
-        episodes_per_task,
-        seed,
-        task_seed,
-        max_episode_steps,
-        task_sampling,
-        num_train_tasks,
-        num_test_tasks,
-    )

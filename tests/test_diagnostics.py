@@ -156,3 +156,16 @@ def test_cli_collection_changes_no_parameter():
     cli.collect(model, 200)
     assert model.replay_buffer.size() == 240 and len(model.replay_buffer.task_ids()) >= 2
     assert th.equal(before, parameters(model)) and (model.learning_starts, model.gradient_steps) == settings
+
+
+def test_training_logs_the_diagnostics_and_is_unchanged_by_them():
+    """train/belief_* appear every diagnostics_interval steps; with or without them the run is the same."""
+    runs = {}
+    for interval in (None, 20):
+        model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, diagnostics_interval=interval, **TINY)
+        model.learn(200)
+        runs[interval] = parameters(model)
+        model.train(20, TINY["batch_size"])
+        logged = {key for key in model.logger.name_to_value if key.startswith("train/belief_")}
+        assert logged == (set() if interval is None else {f"train/belief_{name}" for name in BELIEF_METRICS})
+    assert th.equal(runs[None], runs[20])

@@ -87,6 +87,9 @@ class ELUE(MetaOffPolicyAlgorithm):
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
         coefficient and plain networks (the paper's IB vs SAC-entropy comparison)
+    :param action_ent_coef: None (default, the paper): pi2's actions get no entropy term; a float adds SAC's action
+        entropy with that coefficient to the bottleneck's terms (actor loss and V target), ``"auto"`` (or ``"auto_0.1"``
+        for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
     :param max_grad_norm: clip each gradient to this global norm (None: no clipping)
@@ -136,6 +139,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_target: EmbeddingTarget = "context",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,
+        action_ent_coef: float | str | None = None,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
         max_grad_norm: float | None = None,
@@ -194,6 +198,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.embedding_target = embedding_target
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
+        self.action_ent_coef = action_ent_coef
+        self.log_action_ent_coef: th.Tensor | None = None
+        self.action_ent_coef_optimizer: th.optim.Adam | None = None
+        self.target_action_entropy = 0.0
         self.reward_scale = reward_scale
         self.use_embedding = use_embedding
         self.max_grad_norm = max_grad_norm
@@ -234,6 +242,26 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.policy_kwargs["use_bottleneck"] = self.ent_coef is None
         super()._setup_model()
         self._create_aliases()
+        self._setup_action_entropy()
+
+    def _setup_action_entropy(self) -> None:
+        coef = self.action_ent_coef
+        if coef is None:
+            return
+        if self.ent_coef is not None:
+            raise ValueError(
+                "ent_coef (SAC's entropy instead of the bottleneck) and action_ent_coef (SAC's entropy beside it) "
+                "cannot both be set: pick one."
+            )
+        if isinstance(coef, str):
+            if not coef.startswith("auto"):
+                raise ValueError(f"action_ent_coef must be None, a float, 'auto' or 'auto_<initial value>', got {coef!r}.")
+            initial = float(coef.split("_")[1]) if "_" in coef else 1.0
+            self.target_action_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+            self.log_action_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
+            self.action_ent_coef_optimizer = th.optim.Adam([self.log_action_ent_coef], lr=self.lr_schedule(1))
+        elif float(coef) < 0:
+            raise ValueError(f"action_ent_coef must be >= 0, got {coef}.")
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor
@@ -254,7 +282,21 @@ class ELUE(MetaOffPolicyAlgorithm):
         state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
         if self.use_embedding:
             state_dicts.append("embedding.optimizer")
-        return state_dicts, []
+        if self.action_ent_coef_optimizer is None:
+            return state_dicts, []
+        return [*state_dicts, "action_ent_coef_optimizer"], ["log_action_ent_coef"]
+
+    def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:
+        """alpha of pi2's action entropy (0 without it); learned ("auto"): one step of SB3's temperature loss first."""
+        if self.action_ent_coef is None:
+            return 0.0
+        if self.log_action_ent_coef is None or self.action_ent_coef_optimizer is None:
+            return float(self.action_ent_coef)
+        loss = -(self.log_action_ent_coef * (log_prob_a.detach() + self.target_action_entropy)).mean()
+        self.action_ent_coef_optimizer.zero_grad()
+        loss.backward()
+        self.action_ent_coef_optimizer.step()
+        return self.log_action_ent_coef.detach().exp()
 
     # -------------------------------------------------------------- training
     def _optimize(self, modules: list[th.nn.Module], loss: th.Tensor) -> None:
@@ -339,6 +381,7 @@ class ELUE(MetaOffPolicyAlgorithm):
 
         # The actor's trunk pass serves both V_hat (mean of w) and the actor loss (sampled w).
         pi, pi_target = self.actor.sampled_and_target(obs, beliefs.pi)
+        alpha = self._action_entropy_weight(pi.log_prob_a)
         with th.no_grad():
             # Targets use the means of the bottleneck variables (paper section 3.2)
             next_v, _ = self.policy.vf_target(next_obs, beliefs.next_vf, sample=False)
@@ -346,6 +389,8 @@ class ELUE(MetaOffPolicyAlgorithm):
             log_prob_target = _regularised_log_prob(pi_target, use_bottleneck)
             min_q_target = self.critic.min_q(obs, beliefs.qf, pi_target.actions)
             target_v = losses.v_target(min_q_target, log_prob_target, beta["pi"])
+            if self.action_ent_coef is not None:
+                target_v = target_v - alpha * pi_target.log_prob_a
 
         q_values, q_log_w = self.critic.q_values(obs, beliefs.qf, actions, sample=True)
         v_value, v_log_w = self.critic.v_net(obs, beliefs.vf, sample=True)
@@ -358,6 +403,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         min_q_pi = self.critic.min_q(obs, beliefs.qf.detach(), pi.actions)
         self.critic.requires_grad_(True)
         actor_loss = losses.actor_loss(log_prob, min_q_pi, beta["pi"])
+        if self.action_ent_coef is not None:
+            actor_loss = actor_loss + alpha * pi.log_prob_a.mean()
         # The two losses share no parameters, so one backward gives each its own gradients.
         self._optimize([self.critic, self.actor], q_loss + v_loss + actor_loss)
 
@@ -369,6 +416,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         logs["q_loss"].append(q_loss.detach())
         logs["v_loss"].append(v_loss.detach())
         logs["log_prob_pi"].append(log_prob.detach().mean())
+        if self.action_ent_coef is not None:
+            logs["action_ent_coef"].append(th.as_tensor(alpha, device=self.device).reshape(()))
         if use_bottleneck:
             logs["bottleneck_q"].append(th.stack([lp.detach().mean() for lp in q_log_w if lp is not None]).mean())
             if v_log_w is not None:
@@ -380,6 +429,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.embedding is not None:
             optimizers.append(self.embedding.optimizer)  # type: ignore[arg-type]
+        if self.action_ent_coef_optimizer is not None:
+            optimizers.append(self.action_ent_coef_optimizer)
         self._update_learning_rate(optimizers)
         logs = new_train_logs()
 

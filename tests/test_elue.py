@@ -212,3 +212,18 @@ def test_device_auto_picks_cuda_where_there_is_one():
     expected = "cuda" if th.cuda.is_available() else "cpu"
     assert model.device.type == expected
     assert {p.device.type for p in model.policy.parameters()} == {expected}
+
+
+def test_action_entropy_beside_the_bottleneck_is_learned_saved_and_checked(tmp_path):
+    model = tiny_model(action_ent_coef="auto_0.5")
+    model.learn(150)
+    learned = float(model.log_action_ent_coef.detach().exp())
+    assert learned != pytest.approx(0.5), "'auto' tunes alpha towards the target entropy"
+    model.save(tmp_path / "elue")
+    loaded = ELUE.load(tmp_path / "elue")
+    assert float(loaded.log_action_ent_coef.detach().exp()) == pytest.approx(learned)
+    assert loaded.action_ent_coef_optimizer.state_dict()["state"], "alpha's optimizer state is restored too"
+    with pytest.raises(ValueError, match="cannot both be set"):
+        tiny_model(action_ent_coef=0.1, ent_coef=0.1)
+    with pytest.raises(ValueError, match="must be None, a float"):
+        tiny_model(action_ent_coef="learned")

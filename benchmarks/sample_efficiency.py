@@ -24,6 +24,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -391,8 +392,16 @@ def main(argv: list[str] | None = None) -> dict:
         metavar="RUN=JSON",
         help="constructor arguments of one training run (e.g. pearl='{\"batch_size\": 256}'); repeatable, applied last",
     )
+    parser.add_argument(
+        "--summarise",
+        metavar="DIR",
+        default=None,
+        help="train nothing: write the outputs from DIR/runs/*.json (e.g. of a benchmark cut short) into DIR",
+    )
     parser.add_argument("--seed-offset", type=int, default=0, help="seeds are offset..offset+S-1")
     args = parser.parse_args(argv)
+    if args.summarise is not None:
+        return summarise(args.summarise)
     eval_every = args.eval_every or max(1, args.steps // 10)
 
     runs: dict[str, list[str]] = {}  # training run -> the algorithms evaluated on it
@@ -435,15 +444,58 @@ def main(argv: list[str] | None = None) -> dict:
             for name in dict.fromkeys(args.algos)
         },
     }
-    os.makedirs(args.out, exist_ok=True)
-    with open(os.path.join(args.out, "results.json"), "w") as file:
+    write_results(results, args.out)
+    return results
+
+
+def write_results(results: dict[str, Any], out: str) -> None:
+    """``results.json``, ``sample_efficiency.png`` and ``results.md`` (also printed) in ``out``."""
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "results.json"), "w") as file:
         json.dump(results, file, indent=1)
-    plot(results, os.path.join(args.out, "sample_efficiency.png"))
+    plot(results, os.path.join(out, "sample_efficiency.png"))
     table = markdown_table(results)
-    with open(os.path.join(args.out, "results.md"), "w") as file:
+    with open(os.path.join(out, "results.md"), "w") as file:
         file.write(table)
     print(table)
-    print(f"wall time {results['wall_seconds']:.0f} s; wrote results.json, sample_efficiency.png, results.md to {args.out}")
+    print(f"wall time {results['wall_seconds']:.0f} s; wrote results.json, sample_efficiency.png, results.md to {out}")
+
+
+def summarise(out: str) -> dict[str, Any]:
+    """
+    The three outputs from the per-run JSONs in ``out/runs``, also for a benchmark cut short: each algorithm's curves
+    are cut to the evaluations that all its seeds reached, and its table row is the last of them (train seconds are
+    not known: nan). Seeds whose run wrote no JSON are missing from it.
+    """
+    paths = sorted(Path(out, "runs").glob("*.json"))
+    if not paths:
+        raise FileNotFoundError(f"{out}/runs holds no per-run JSON: nothing to summarise.")
+    specs, algos = [], {}
+    for path in paths:
+        run = json.loads(path.read_text())
+        specs.append(run["spec"])
+        for name, curve in run["curves"].items():
+            entry = {"seed": run["spec"]["seed"], "run": run["spec"]["run"], "train_seconds": float("nan"), "curve": curve}
+            algos.setdefault(name, []).append(entry)
+    for entries in algos.values():
+        reached = min(len(entry["curve"]) for entry in entries)
+        for entry in entries:
+            entry["curve"] = entry["curve"][:reached]
+    first = specs[0]
+    results: dict[str, Any] = {
+        "env": first["env_id"],
+        "steps": min(entries[0]["curve"][-1]["steps"] for entries in algos.values()),
+        "seeds": sorted({spec["seed"] for spec in specs}),
+        "config": first["config"],
+        "overrides": {spec["run"]: spec["overrides"] for spec in specs},
+        "eval_every": first["eval_every"],
+        "eval_tasks": first["eval_tasks"],
+        "episodes_per_task": EPISODES_PER_TASK,
+        "wall_seconds": float("nan"),
+        "random": random_reference(first["env_id"], first["eval_tasks"], TEST_SEED_OFFSET),
+        "algos": {name: {"label": ALGOS[name].label, "runs": entries} for name, entries in algos.items()},
+    }
+    write_results(results, out)
     return results
 
 

@@ -228,3 +228,11 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
     table = (tmp_path / "results.md").read_text()
     assert all(f"| {results['algos'][name]['label']} |" in table for name in algos)
     assert (tmp_path / "sample_efficiency.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --summarise rebuilds the outputs from the per-run JSONs alone (as after a run cut short): the same curves
+    command = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--summarise", str(tmp_path)]
+    completed = subprocess.run(command, capture_output=True, text=True, timeout=120, check=False)
+    assert completed.returncode == 0, completed.stderr[-3000:]
+    summary = json.loads((tmp_path / "results.json").read_text())
+    for name in algos:
+        assert summary["algos"][name]["runs"][0]["curve"] == results["algos"][name]["runs"][0]["curve"]
+    assert summary["random"] == results["random"]

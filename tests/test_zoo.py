@@ -105,7 +105,9 @@ def test_config_entries(config):
         latent_dim = eval(hyperparams["policy_kwargs"])["latent_dim"]
         return hyperparams["env_kwargs"]["num_tasks"], hyperparams["kl_weight"], hyperparams["max_context"], latent_dim
 
-    assert all(paper_values(env_id) == (20, 1.0, 64, 5) for env_id in PAPER_ENV_IDS[:6])  # ML1
+    # ML1: the paper's tasks, context and latent size; KL weight 0.1 with the mean reduction (our measured choice)
+    assert all(paper_values(env_id) == (20, 0.1, 64, 5) for env_id in PAPER_ENV_IDS[:6])
+    assert all(config[env_id]["embedding_reduction"] == "mean" for env_id in PAPER_ENV_IDS[:7])
     assert paper_values("sb3_elue/ML10") == (40, 0.1, 128, 15)
 
 

@@ -18,7 +18,11 @@ default: &ml1
   gamma: 0.99
   reward_scale: 5.0
   max_context: 64
-  kl_weight: 1.0
+  # our choice, measured (docs/algorithm.md, "The embedding loss against the diagnostics"): the authors' code's
+  # mean reduction with a KL weight of 0.1 gives a calibrated belief that separates tasks; the paper's sum with 1
+  # gives over-confident noise on Meta-World's 39-dim states
+  embedding_reduction: mean
+  kl_weight: 0.1
   bottleneck_coef: 0.01
   initial_embedding_steps: 500
   embedding_train_freq: 2  # one embedding step per two RL steps

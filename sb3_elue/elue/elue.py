@@ -78,9 +78,11 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param embedding_batch_size: tasks per embedding step (None: every task with data, as in Algorithm 1)
     :param embedding_train_freq: one embedding step every this many RL gradient steps
     :param initial_embedding_steps: embedding steps before the first RL step
-    :param kl_weight: weight of KL(q(z|c) || N(0, I)) in the embedding loss
-    :param embedding_reduction: ``"sum"`` (the paper's eq.: log-likelihoods summed over the context and the state
-        dimensions) or ``"mean"`` (the authors' code: per transition, per state dimension, KL per latent dimension)
+    :param kl_weight: weight of KL(q(z|c) || N(0, I)) in the embedding loss (0.1 with the default ``"mean"``
+        reduction: the calibrated belief in docs/algorithm.md; the paper's 1 goes with ``"sum"``)
+    :param embedding_reduction: ``"mean"`` (the authors' code: per transition, per state dimension, KL per latent
+        dimension; the default) or ``"sum"`` (the paper's eq.: log-likelihoods summed over the context and the state
+        dimensions, which gives an over-confident belief where states are large, docs/algorithm.md)
     :param embedding_target: what the decoders reconstruct: ``"context"`` (the context's own transitions, the paper) or
         ``"held_out"`` (as many other transitions of the same task, drawn afresh)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
@@ -134,8 +136,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_batch_size: int | None = None,
         embedding_train_freq: int = 2,
         initial_embedding_steps: int = 500,
-        kl_weight: float = 1.0,
-        embedding_reduction: EmbeddingReduction = "sum",
+        kl_weight: float = 0.1,
+        embedding_reduction: EmbeddingReduction = "mean",
         embedding_target: EmbeddingTarget = "context",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,

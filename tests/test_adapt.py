@@ -21,7 +21,7 @@ from tiny import TINY
 
 # A fifth of the demo's meta-training (test_learning.py checks that the full one beats the prior belief): enough for
 # the belief to steer the policy and for fine-tuning to have something to improve.
-TRAIN_STEPS = 2000
+TRAIN_STEPS = 3000
 N_TEST_TASKS = 10
 # Short adaptation runs: 6 episodes of 20 steps, the belief fixed after 2, then a gradient step per env step.
 ADAPT = dict(total_timesteps=120, learning_starts=40, batch_size=32, seed=0)
@@ -29,7 +29,7 @@ ADAPT = dict(total_timesteps=120, learning_starts=40, batch_size=32, seed=0)
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """A PointGoal model meta-trained once for the module (about 20 s on one thread), saved."""
+    """A PointGoal model meta-trained once for the module (about 30 s on one thread), saved."""
     previous = th.get_num_threads()
     th.set_num_threads(1)
     model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)

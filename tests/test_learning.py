@@ -36,16 +36,25 @@ def first_episode_returns(model: ELUE, env_id: str, n_tasks: int) -> tuple[float
     return float(online.mean[0]), float(prior.mean[0])
 
 
+def train_and_score(
+    env_id: str, steps: int, n_tasks: int, hyperparams: dict, env_kwargs: dict
+) -> tuple[tuple[float, float, float], str]:
+    """First-episode returns of a seed-0 ELUE untrained, then trained ``steps`` steps (online and prior belief)."""
+    model = ELUE("BeliefPolicy", make_meta_vec_env(env_id, seed=0, **env_kwargs), seed=0, **hyperparams)
+    untrained, _ = first_episode_returns(model, env_id, n_tasks)
+    model.learn(steps)
+    online, prior = first_episode_returns(model, env_id, n_tasks)
+    return (
+        untrained,
+        online,
+        prior,
+    ), f"first-episode return: untrained {untrained:.2f}, online {online:.2f}, prior {prior:.2f}"
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_meta_training_beats_untrained_and_prior_belief(threads):
-    model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
-    untrained, _ = first_episode_returns(model, ENV_ID, N_TEST_TASKS)
-
-    model.learn(TRAIN_STEPS)
-    online, prior = first_episode_returns(model, ENV_ID, N_TEST_TASKS)
-
-    report = f"first-episode return: untrained {untrained:.2f}, online {online:.2f}, prior {prior:.2f}"
+    (untrained, online, prior), report = train_and_score(ENV_ID, TRAIN_STEPS, N_TEST_TASKS, POINT_GOAL_HYPERPARAMS, {})
     assert online > untrained + 3.0, report
     assert online > prior + 1.0, report
 
@@ -55,12 +64,8 @@ def test_meta_training_beats_untrained_and_prior_belief(threads):
 def test_belief_learns_the_dynamics_on_point_rotation(threads):
     """The task shows only in (s, a, s'): the belief must come from the next-state half of the embedding."""
     hyperparams, env_kwargs = zoo_entry("elue", ROTATION_ID)
-    model = ELUE("BeliefPolicy", make_meta_vec_env(ROTATION_ID, seed=0, **env_kwargs), seed=0, **hyperparams)
-    untrained, _ = first_episode_returns(model, ROTATION_ID, ROTATION_TEST_TASKS)
-
-    model.learn(ROTATION_STEPS)
-    online, prior = first_episode_returns(model, ROTATION_ID, ROTATION_TEST_TASKS)
-
-    report = f"first-episode return: untrained {untrained:.2f}, online {online:.2f}, prior {prior:.2f}"
+    (untrained, online, prior), report = train_and_score(
+        ROTATION_ID, ROTATION_STEPS, ROTATION_TEST_TASKS, hyperparams, env_kwargs
+    )
     assert online > untrained + 6.0, report
     assert online > prior + 6.0, report

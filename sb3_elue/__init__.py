@@ -1,6 +1,7 @@
 import os
 
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
+from sb3_elue.common.callbacks import MetaEvalCallback
 from sb3_elue.elue import ELUE, BeliefPolicy
 from sb3_elue.envs import MetaTaskEnv, make_meta_vec_env
 from sb3_elue.pearl import PEARL, PEARLPolicy
@@ -14,6 +15,7 @@ __all__ = [
     "ELUE",
     "PEARL",
     "BeliefPolicy",
+    "MetaEvalCallback",
     "MetaTaskEnv",
     "MultiTaskReplayBuffer",
     "PEARLPolicy",

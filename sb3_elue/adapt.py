@@ -1,13 +1,16 @@
-"""Meta-test adaptation of a saved ELUE model to one held-out task (Algorithm 2), from the command line.
+"""Meta-test adaptation of a saved ELUE or PEARL model to one held-out task (Algorithm 2), from the command line.
 
 python -m sb3_elue.adapt --model PATH --env ID --mode belgrad --timesteps N --out DIR
+python -m sb3_elue.adapt -f logs --algo elue --env ID [--exp-id N] --timesteps N --out DIR   # a zoo run
 
 Writes, in DIR: adapt_<mode>.csv (one row per episode: adapt/ keys, SB3's CSV format), adapt_<mode>.png (the
 meta-test learning curve), adapt_modes.png when DIR holds the CSVs of several modes, and the adapted model
-elue_adapted_<mode>.zip.
+<algo>_adapted_<mode>.zip. The mode a run is named after is the one it ran: a training mode whose run ends within
+the initial sampling runs (and is named) as the algorithm's mode without updates, with a warning.
 """
 
 import argparse
+import ast
 import glob
 import json
 import os
@@ -15,35 +18,107 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch as th
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, adaptation_csv_path, check_spaces
+from sb3_elue.common.save_util import saved_algorithm_name
+from sb3_elue.elue.adaptation import adaptation_csv_path, check_spaces
 from sb3_elue.elue.elue import ELUE
 from sb3_elue.envs import make_meta_vec_env
+from sb3_elue.pearl.pearl import PEARL
+
+ADAPTABLE_ALGORITHMS: dict[str, type[ELUE] | type[PEARL]] = {"ELUE": ELUE, "PEARL": PEARL}
 
 
-def load_for_adaptation(path: str, env: GymEnv, device: th.device | str = "auto") -> ELUE:
+def load_for_adaptation(path: str, env: GymEnv, device: th.device | str = "auto") -> ELUE | PEARL:
     """
-    ``ELUE.load(path, env=env)``, with an error naming the model's and the env's spaces when they differ.
+    The saved ELUE or PEARL model at ``path`` loaded with ``env`` (however many envs it was trained with), with an
+    error naming the model's and the env's spaces when they differ.
 
     :param path: the saved model
     :param env: the meta-test env
     :param device: torch device
     """
-    model = ELUE.load(path, device=device)
-    check_spaces(model.observation_space, model.action_space, env)  # type: ignore[arg-type]
-    model.set_env(env)
-    return model
+    name = saved_algorithm_name(path)
+    if name not in ADAPTABLE_ALGORITHMS:
+        raise ValueError(f"{path} was saved by {name}; adaptation takes a model of {', '.join(ADAPTABLE_ALGORITHMS)}.")
+    data, _, _ = load_from_zip_file(path, device="cpu")
+    assert data is not None
+    check_spaces(data["observation_space"], data["action_space"], env)  # type: ignore[arg-type]
+    return ADAPTABLE_ALGORITHMS[name].load(path, env=env, device=device)
+
+
+def parse_env_kwargs(tokens: Sequence[str]) -> dict[str, Any]:
+    """
+    ``--env-kwargs`` as the zoo writes them, ``key:value ...`` with Python literal values (``num_tasks:10
+    task_name:"'reach-v3'"``), or one JSON object (``'{"num_tasks": 10}'``).
+
+    :param tokens: the flag's arguments
+    """
+    if len(tokens) == 1 and tokens[0].lstrip().startswith("{"):
+        return json.loads(tokens[0])
+    kwargs = {}
+    for token in tokens:
+        key, sep, value = token.partition(":")
+        try:
+            if not sep:
+                raise ValueError
+            kwargs[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError) as error:
+            raise argparse.ArgumentTypeError(
+                f"--env-kwargs entry {token!r}: write key:value with a Python literal value, as in the zoo "
+                "(num_tasks:10 task_name:\"'reach-v3'\"), or one JSON object."
+            ) from error
+    return kwargs
+
+
+def zoo_run_model(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    """
+    The model file and the training env kwargs of a zoo run (``-f FOLDER --algo A --env ID --exp-id N``), found as
+    the zoo's ``enjoy`` finds them (rl_zoo3's ``get_model_path``; env kwargs from the run's ``args.yml``, else its
+    ``config.yml``); the split comes from ``--split``, never from the training run.
+    """
+    import yaml
+    from rl_zoo3.utils import EnvironmentName, get_model_path  # the zoo extra
+
+    _, model_path, log_path = get_model_path(
+        args.exp_id, args.folder, args.algo, EnvironmentName(args.env), args.load_best, args.load_checkpoint
+    )
+    env_kwargs: dict[str, Any] = {}
+    saved = os.path.join(log_path, EnvironmentName(args.env))
+    for name in ("config.yml", "args.yml"):  # args.yml last: the command line's env kwargs won in training
+        path = os.path.join(saved, name)
+        if os.path.isfile(path):
+            with open(path) as file:
+                entries = yaml.load(file, Loader=yaml.UnsafeLoader)  # the zoo's own files, read as the zoo reads them
+            env_kwargs = dict(entries.get("env_kwargs") or env_kwargs)
+    env_kwargs.pop("split", None)
+    return model_path, env_kwargs
+
+
+def _all_modes() -> dict[str, str]:
+    return {name: mode.description for cls in ADAPTABLE_ALGORITHMS.values() for name, mode in cls.adaptation_modes.items()}
 
 
 def _parser() -> argparse.ArgumentParser:
-    modes = "; ".join(f"{name}: {mode.description}" for name, mode in ELUE_ADAPTATION_MODES.items())
+    modes = "; ".join(f"{name}: {description}" for name, description in _all_modes().items())
     parser = argparse.ArgumentParser(
         prog="python -m sb3_elue.adapt", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--model", required=True, help="saved ELUE model (.zip), meta-trained on the family of --env")
+    source = parser.add_argument_group("the model: --model PATH, or a zoo run (-f FOLDER --algo A [--exp-id N])")
+    source.add_argument("--model", help="saved ELUE or PEARL model (.zip), meta-trained on the family of --env")
+    source.add_argument("-f", "--folder", help="a zoo log folder (python -m sb3_elue.zoo train -f FOLDER ...)")
+    source.add_argument("--algo", choices=("elue", "pearl"), help="the zoo run's algorithm (with -f)")
+    source.add_argument("--exp-id", type=int, default=0, help="the zoo run's id (with -f; default: 0, the latest)")
+    source.add_argument("--load-best", action="store_true", help="the zoo run's best_model.zip (with -f)")
+    source.add_argument("--load-checkpoint", help="the zoo run's checkpoint at this many steps (with -f)")
     parser.add_argument("--env", required=True, help="registered task family, e.g. sb3_elue/PointGoal-v0")
-    parser.add_argument("--mode", default="belgrad", choices=list(ELUE_ADAPTATION_MODES), help=f"update method ({modes})")
+    parser.add_argument(
+        "--mode",
+        default=None,
+        choices=list(_all_modes()),
+        help=f"update method (default: belgrad for ELUE, pearlorg for PEARL; {modes})",
+    )
     parser.add_argument(
         "--timesteps", type=int, required=True, help="environment steps on the task, initial sampling included"
     )
@@ -54,9 +129,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--env-kwargs",
-        type=json.loads,
-        default={},
-        help="JSON keyword arguments of the env factory, as in meta-training, e.g. '{\"max_episode_steps\": 150}'",
+        nargs="+",
+        default=None,
+        help="keyword arguments of the env factory as in the zoo, key:value with Python values (e.g. "
+        "max_episode_steps:150), or one JSON object; they update a zoo run's own (default: the zoo run's, else none)",
     )
     parser.add_argument(
         "--learning-starts",
@@ -80,19 +156,40 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _model_and_env_kwargs(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    if (args.model is None) == (args.folder is None):
+        parser.error("give the model either as --model PATH or as a zoo run with -f FOLDER --algo ALGO")
+    env_kwargs: dict[str, Any] = {}
+    model_path = args.model
+    if args.folder is not None:
+        if args.algo is None:
+            parser.error("-f needs --algo (elue or pearl): the zoo keeps each algorithm's runs in FOLDER/<algo>/")
+        model_path, env_kwargs = zoo_run_model(args)
+    try:
+        env_kwargs.update(parse_env_kwargs(args.env_kwargs or []))
+    except (argparse.ArgumentTypeError, json.JSONDecodeError) as error:
+        parser.error(str(error))
+    return model_path, env_kwargs
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     """Run the command line; returns the adaptation's result as a dict (with the paths written)."""
     from sb3_elue import plots  # the plots extra (matplotlib)
 
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    model_path, env_kwargs = _model_and_env_kwargs(parser, args)
     if args.threads is not None:
         th.set_num_threads(args.threads)
-    env = make_meta_vec_env(args.env, n_envs=1, split=args.split, seed=args.seed, **args.env_kwargs)
-    model = load_for_adaptation(args.model, env, device=args.device)
+    env = make_meta_vec_env(args.env, n_envs=1, split=args.split, seed=args.seed, **env_kwargs)
+    model = load_for_adaptation(model_path, env, device=args.device)
+    mode = args.mode or model.default_adaptation_mode
+    if mode not in model.adaptation_modes:
+        parser.error(f"--mode {mode} is not a mode of {type(model).__name__}: use one of {', '.join(model.adaptation_modes)}")
     result = model.adapt(
         env,
         args.timesteps,
-        mode=args.mode,
+        mode=mode,
         task=args.task,
         learning_starts=args.learning_starts,
         batch_size=args.batch_size,
@@ -113,8 +210,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         written["modes_png"] = os.path.join(args.out, "adapt_modes.png")
         plots.plot_adaptation(all_modes, written["modes_png"], window=args.window, title=title)
     if not args.no_save:
-        written["model"] = os.path.join(args.out, f"elue_adapted_{result.mode}.zip")
+        written["model"] = os.path.join(args.out, f"{type(model).__name__.lower()}_adapted_{result.mode}.zip")
         model.save(written["model"])
+    _print_summary(result, written)
+    return {**result.as_dict(), "written": written}
+
+
+def _print_summary(result: Any, written: dict[str, str]) -> None:
     n = len(result.returns)
     if n:
         print(
@@ -123,7 +225,6 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         )
     for name, path in written.items():
         print(f"wrote {name}: {path}")
-    return {**result.as_dict(), "written": written}
 
 
 if __name__ == "__main__":

@@ -246,3 +246,51 @@ def test_train_split_warns_and_adapting_twice_is_refused(trained):
         model.adapt(train_env, 20, mode="inference", learning_starts=20)
     with pytest.raises(ValueError, match="already adapted"):
         model.adapt(train_env, 20, mode="inference")
+
+
+@pytest.mark.parametrize("algo", ["ELUE", "PEARL"])
+def test_adapt_cli_takes_any_saved_model_trained_on_several_envs(tmp_path, algo):
+    from sb3_elue import PEARL
+    from tiny import PEARL_TINY, TINY
+
+    cls, policy, tiny = {"ELUE": (ELUE, "BeliefPolicy", TINY), "PEARL": (PEARL, "PEARLPolicy", PEARL_TINY)}[algo]
+    model = cls(policy, make_meta_vec_env(ENV_ID, n_envs=2, seed=0), seed=0, **tiny)
+    model.learn(100)
+    model.save(tmp_path / "model.zip")
+    common = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--timesteps", "80", "--out", str(tmp_path)]
+    result = main([*common, "--learning-starts", "40", "--batch-size", "16"])
+    assert result["mode"] == cls.default_adaptation_mode and len(result["returns"]) == 4
+    adapted = cls.load(result["written"]["model"])
+    assert result["written"]["model"].endswith(f"{algo.lower()}_adapted_{result['mode']}.zip")
+    assert isinstance(adapted, cls)
+    with pytest.raises(SystemExit):  # another algorithm's mode: an argparse error naming the valid ones
+        main([*common, "--mode", "pearlorg" if algo == "ELUE" else "belgrad"])
+
+
+def test_adapt_refuses_a_vec_env_of_several_envs(trained):
+    envs = make_meta_vec_env(ENV_ID, n_envs=2, split="test", seed=1)
+    model = ELUE.load(trained, env=envs)
+    with pytest.raises(ValueError, match="holds 2 envs: make it with make_meta_vec_env\\(env_id, n_envs=1"):
+        model.adapt(envs, 40)
+
+
+def test_a_training_mode_within_the_initial_sampling_warns_and_is_named_inference(trained, tmp_path):
+    common = ["--model", str(trained), "--env", ENV_ID, "--timesteps", "40", "--out", str(tmp_path)]
+    with pytest.warns(UserWarning, match="mode='belgrad'.*no gradient step, so it runs \\(and is named\\) as 'inference'"):
+        result = main([*common, "--mode", "belgrad", "--learning-starts", "40", "--threads", "1"])
+    assert result["mode"] == "inference"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix in (".csv", ".zip")) == [
+        "adapt_inference.csv",
+        "elue_adapted_inference.zip",
+    ]
+    assert ELUE.load(tmp_path / "elue_adapted_inference.zip").policy.adaptation_mode == "inference"
+
+
+def test_env_kwargs_take_the_zoo_syntax_and_json():
+    from sb3_elue.adapt import parse_env_kwargs
+
+    zoo_style = parse_env_kwargs(["max_episode_steps:15", "goal_radius:0.5", "name:'a:b'"])
+    assert zoo_style == {"max_episode_steps": 15, "goal_radius": 0.5, "name": "a:b"}
+    assert parse_env_kwargs(['{"max_episode_steps": 15}']) == {"max_episode_steps": 15}
+    with pytest.raises(SystemExit):
+        main(["--model", "m.zip", "--env", ENV_ID, "--timesteps", "1", "--out", "x", "--env-kwargs", "max_episode_steps"])

@@ -20,19 +20,11 @@ from sb3_elue.pearl import PEARL_POINT_GOAL_HYPERPARAMS
 from sb3_elue.pearl.adaptation import PEARL_ADAPTATION_MODES
 from sb3_elue.pearl.buffers import PEARLReplayBuffer
 from sb3_elue.zoo import convert_pearl_params, register, sample_pearl_params
+from tiny import PEARL_TINY
 
 ENV_ID = "sb3_elue/PointGoal-v0"
 CONFIG = Path(__file__).resolve().parents[1] / "zoo_configs" / "pearl.yml"
 ZOO_KEYS = {"n_timesteps", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "frame_stack", "callback"}
-# Tiny networks and batches (as tiny.py for ELUE): seconds to train, the same code paths as the defaults.
-TINY = dict(
-    learning_starts=60,
-    batch_size=32,
-    meta_batch_size=4,
-    context_size=8,
-    context_buffer_size=50,
-    policy_kwargs=dict(net_arch=[32, 32], encoder_arch=[32], latent_dim=3),
-)
 LEARNING_STEPS = 6000
 N_TEST_TASKS = 10
 
@@ -47,7 +39,7 @@ def one_thread():
 
 def tiny_model(env=None, **kwargs) -> PEARL:
     env = env if env is not None else make_meta_vec_env(ENV_ID, n_envs=1, seed=0)
-    return PEARL("PEARLPolicy", env, seed=0, **{**TINY, **kwargs})
+    return PEARL("PEARLPolicy", env, seed=0, **{**PEARL_TINY, **kwargs})
 
 
 def flat(module: th.nn.Module) -> th.Tensor:
@@ -153,7 +145,7 @@ def test_save_load_round_trip(trained_tiny, tmp_path):
     actions, new_state = model.predict(obs, state=state, episode_start=np.array([True]), deterministic=True)
     model.save(tmp_path / "again")
     loaded = PEARL.load(tmp_path / "again", env=make_meta_vec_env(ENV_ID, n_envs=2, seed=0))
-    assert loaded.n_envs == 2 and loaded.context_size == TINY["context_size"]
+    assert loaded.n_envs == 2 and loaded.context_size == PEARL_TINY["context_size"]
     loaded_actions, loaded_state = loaded.predict(obs, state=state, episode_start=np.array([True]), deterministic=True)
     np.testing.assert_array_equal(loaded_actions, actions)
     for value, loaded_value in zip(new_state, loaded_state, strict=True):

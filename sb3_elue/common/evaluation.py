@@ -15,8 +15,7 @@ import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_elue.common.belief import update_belief_state
-from sb3_elue.elue.policies import prior_observation
-from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, MetaTaskEnv
+from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, MetaTaskEnv, prior_observation
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 BeliefMode = Literal["online", "prior"]
@@ -58,10 +57,15 @@ class MetaEvaluation:
 
 def single_env(env: gym.Env | VecEnv) -> gym.Env:
     """The env to drive task by task: ``env`` itself, or the only env of a DummyVecEnv."""
+    one_env = "make it with make_meta_vec_env(env_id, n_envs=1, split='test') or pass the gym env itself"
     if isinstance(env, DummyVecEnv):
+        if env.num_envs != 1:
+            raise ValueError(
+                f"Meta-testing drives one env task by task, but this DummyVecEnv holds {env.num_envs} envs: {one_env}."
+            )
         return env.envs[0]
     if isinstance(env, VecEnv):
-        raise TypeError("evaluate_meta needs a gym env or a DummyVecEnv (it drives one env task by task).")
+        raise TypeError(f"Meta-testing needs a gym env or a DummyVecEnv of one env, got {type(env).__name__}: {one_env}.")
     return env
 
 

@@ -2,9 +2,9 @@
 Checkpoints that survive crashes and resume a run: atomic writes, a version stamp and the RNG states in every model
 zip, a replay buffer that holds every step taken, and clear errors for files that cannot be loaded.
 
-ELUE uses :class:`CheckpointMixin`; PEARL (and any other off-policy algorithm of this package) should use it too, so
-that every sb3_elue zip has the same format and the same guarantees (``docs/algorithm.md``, "Checkpoints, resume and
-determinism").
+ELUE and PEARL use :class:`CheckpointMixin` (through ``MetaOffPolicyAlgorithm``), and any other off-policy
+algorithm of this package should too, so that every sb3_elue zip has the same format and the same guarantees
+(``docs/algorithm.md``, "Checkpoints, resume and determinism").
 """
 
 import base64
@@ -140,14 +140,10 @@ def _not_a_complete_zip(path: Any, error: Exception | str) -> ValueError:
     )
 
 
-def read_metadata(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
+def _read_model_entries(path: str | pathlib.Path | io.BufferedIOBase) -> tuple[dict[str, Any] | None, dict[str, Any]]:
     """
-    Check that ``path`` is a complete model zip of ``algorithm`` that this version of sb3_elue can read, before
-    anything in it is unpickled, and return its metadata (None for an sb3_elue zip written before metadata existed).
-
-    :param path: the zip (SB3's lookup: ``path``, then ``path.zip``), or an open binary file, which is rewound
-    :param algorithm: the class whose ``load`` reads it
-    :return: format and sb3_elue versions, algorithm name and RNG states
+    The metadata of a complete model zip (None before metadata existed) and, for such an old zip, SB3's data entry
+    as JSON (nothing in it unpickled); an open file is rewound.
     """
     file = open_path(path, "r", suffix="zip")
     start = file.tell()
@@ -171,7 +167,32 @@ def read_metadata(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type)
             file.close()
         else:
             file.seek(start)
+    return metadata, data
 
+
+def saved_algorithm_name(path: str | pathlib.Path | io.BufferedIOBase) -> str:
+    """
+    The name of the algorithm that saved ``path`` ("ELUE", "PEARL", ...), for loaders that accept several.
+
+    :param path: a model zip of this package
+    """
+    metadata, data = _read_model_entries(path)
+    if metadata is not None:
+        return str(metadata["algorithm"])
+    policy_module = str(data.get("policy_class", {}).get("__module__", ""))  # a zip from before metadata existed
+    return policy_module.split(".")[1].upper() if policy_module.startswith("sb3_elue.") else policy_module
+
+
+def read_metadata(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
+    """
+    Check that ``path`` is a complete model zip of ``algorithm`` that this version of sb3_elue can read, before
+    anything in it is unpickled, and return its metadata (None for an sb3_elue zip written before metadata existed).
+
+    :param path: the zip (SB3's lookup: ``path``, then ``path.zip``), or an open binary file, which is rewound
+    :param algorithm: the class whose ``load`` reads it
+    :return: format and sb3_elue versions, algorithm name and RNG states
+    """
+    metadata, data = _read_model_entries(path)
     if metadata is None:
         policy_module = str(data.get("policy_class", {}).get("__module__", ""))
         package = algorithm.__module__.rsplit(".", 1)[0]  # e.g. sb3_elue.elue
@@ -220,8 +241,7 @@ class _StoreTransitionFirst(BaseCallback):
 
 class CheckpointMixin(OffPolicyAlgorithm):
     """
-    Saving and resuming for an off-policy algorithm; ELUE uses it and PEARL should too (list it first among the
-    bases: ``class PEARL(CheckpointMixin, OffPolicyAlgorithm)``).
+    Saving and resuming for an off-policy algorithm (ELUE's and PEARL's, through ``MetaOffPolicyAlgorithm``).
 
     - ``save`` and ``save_replay_buffer`` write atomically (:func:`atomic_write`): a killed process leaves the
       previous file, never a truncated one.

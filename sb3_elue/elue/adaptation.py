@@ -13,6 +13,7 @@ which ``predict`` uses instead of the online belief. It saves and loads like any
 
 import os
 import sys
+import warnings
 from collections import defaultdict
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -328,6 +329,7 @@ def adapt(
         set_random_seed(seed, using_cuda=model.device.type == "cuda")
         gym_env.action_space.seed(seed)
     learning_starts = model.learning_starts if learning_starts is None else learning_starts
+    spec = _mode_within_budget(spec, modes, learning_starts, total_timesteps)
     batch_size = batch_size or model.batch_size
     gradient_steps = model.gradient_steps if gradient_steps is None else gradient_steps
     gradient_steps = train_freq if gradient_steps < 0 else gradient_steps
@@ -388,6 +390,24 @@ def adapt(
         np.asarray(episodes["length"], dtype=np.int64),
         np.asarray(episodes["timesteps"], dtype=np.int64),
     )
+
+
+def _mode_within_budget(
+    spec: AdaptationMode, modes: Mapping[str, AdaptationMode], learning_starts: int, total_timesteps: int
+) -> AdaptationMode:
+    """
+    ``spec``, or the registry's mode without updates when the run ends within the initial sampling: the result, its
+    CSV and the adapted model are then named after what the run did, not after updates it never made.
+    """
+    if not spec.train_networks or learning_starts < total_timesteps:
+        return spec
+    no_update = next(mode for mode in modes.values() if not mode.train_networks and not mode.train_belief)
+    warnings.warn(
+        f"adapt(mode={spec.name!r}) with total_timesteps={total_timesteps} <= learning_starts={learning_starts}: the "
+        f"run ends within the initial sampling and makes no gradient step, so it runs (and is named) as "
+        f"{no_update.name!r}. Give more total_timesteps than learning_starts, or a smaller learning_starts."
+    )
+    return no_update
 
 
 def _fix_belief(

@@ -15,7 +15,7 @@ from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.elue import adaptation, losses
-from sb3_elue.elue.adaptation import AdaptationResult
+from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptationMode, AdaptationResult
 from sb3_elue.elue.diagnostics import belief_diagnostics
 from sb3_elue.elue.embedding import (
     EMBEDDING_REDUCTIONS,
@@ -109,6 +109,8 @@ class ELUE(MetaOffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"BeliefPolicy": BeliefPolicy}
+    adaptation_modes: ClassVar[dict[str, AdaptationMode]] = ELUE_ADAPTATION_MODES
+    default_adaptation_mode: ClassVar[str] = "belgrad"
     policy: BeliefPolicy
     replay_buffer: MultiTaskReplayBuffer
     actor: BeliefActor
@@ -499,7 +501,7 @@ class ELUE(MetaOffPolicyAlgorithm):
                 "with an env of the same task family (same state and action sizes)."
             ) from error
 
-    def adapt(self, env: GymEnv, total_timesteps: int, mode: str = "belgrad", **kwargs: Any) -> "AdaptationResult":
+    def adapt(self, env: GymEnv, total_timesteps: int, mode: str | None = None, **kwargs: Any) -> "AdaptationResult":
         """
         Meta-test adaptation to one held-out task (Algorithm 2): phi frozen, the belief updated every step during the
         initial sampling and then fixed, then (``"nobelgrad"``, ``"belgrad"``) gradient steps on pi, Q and V. The
@@ -507,10 +509,10 @@ class ELUE(MetaOffPolicyAlgorithm):
 
         :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
         :param total_timesteps: environment steps on the task, the initial sampling included
-        :param mode: ``"inference"``, ``"nobelgrad"`` or ``"belgrad"``
+        :param mode: ``"inference"``, ``"nobelgrad"`` or ``"belgrad"`` (None: ``default_adaptation_mode``, belgrad)
         :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
             ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
             ``sb3_elue.elue.adaptation.adapt``
         :return: per-episode returns and successes
         """
-        return adaptation.adapt(self, env, total_timesteps, mode=mode, **kwargs)
+        return adaptation.adapt(self, env, total_timesteps, mode=mode or self.default_adaptation_mode, **kwargs)

@@ -14,7 +14,7 @@ from torch import nn
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.belief import BeliefState, SetEncoder, update_belief_state
 from sb3_elue.elue.embedding import EmbeddingModel
-from sb3_elue.envs.meta_env import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY
+from sb3_elue.envs.meta_env import CONTRACT_KEYS, OBSERVATION_KEY, TRANSITION_KEY
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as SB3's SAC actor
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
@@ -473,11 +473,3 @@ class BeliefPolicy(MetaPolicy):
             actions = actions.squeeze(axis=0)
         numpy_state = None if new_state is None else tuple(part.cpu().numpy() for part in new_state)
         return actions, numpy_state
-
-
-def prior_observation(observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """The same observation with its transition hidden and ``new_task`` set: the belief stays at the prior."""
-    masked = dict(observation)
-    masked[TRANSITION_KEY] = np.zeros_like(observation[TRANSITION_KEY])
-    masked[NEW_TASK_KEY] = np.ones_like(observation[NEW_TASK_KEY])
-    return masked

@@ -30,6 +30,14 @@ def split_transition(transition: np.ndarray, obs_dim: int, action_dim: int) -> t
     return s, a, r, s_next
 
 
+def prior_observation(observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The same observation with its transition hidden and ``new_task`` set: a belief built from it stays at the prior."""
+    masked = dict(observation)
+    masked[TRANSITION_KEY] = np.zeros_like(observation[TRANSITION_KEY])
+    masked[NEW_TASK_KEY] = np.ones_like(observation[NEW_TASK_KEY])
+    return masked
+
+
 def _find_set_task(env: gym.Env):
     try:
         set_task = env.get_wrapper_attr("set_task")

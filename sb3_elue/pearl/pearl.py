@@ -14,7 +14,7 @@ from sb3_elue.common.buffers import TaskBatch
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.elue import losses
-from sb3_elue.elue.adaptation import AdaptationResult, adapt
+from sb3_elue.elue.adaptation import AdaptationMode, AdaptationResult, adapt
 from sb3_elue.elue.embedding import kl_to_standard_normal
 from sb3_elue.elue.policies import BeliefActor, BeliefCritic, check_meta_observation_space
 from sb3_elue.pearl.adaptation import PEARL_ADAPTATION_HOOKS, PEARL_ADAPTATION_MODES
@@ -70,6 +70,8 @@ class PEARL(MetaOffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"PEARLPolicy": PEARLPolicy}
+    adaptation_modes: ClassVar[dict[str, AdaptationMode]] = PEARL_ADAPTATION_MODES
+    default_adaptation_mode: ClassVar[str] = "pearlorg"
     policy: PEARLPolicy
     replay_buffer: PEARLReplayBuffer
     actor: BeliefActor
@@ -264,7 +266,7 @@ class PEARL(MetaOffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
-    def adapt(self, env: GymEnv, total_timesteps: int, mode: str = "pearlorg", **kwargs: Any) -> AdaptationResult:
+    def adapt(self, env: GymEnv, total_timesteps: int, mode: str | None = None, **kwargs: Any) -> AdaptationResult:
         """
         Meta-test on one held-out task (one trial of ``total_timesteps`` steps): the posterior is updated from every
         transition and z drawn from it at each episode start (the first episode's from the prior). ``"pearlorg"`` is
@@ -273,12 +275,18 @@ class PEARL(MetaOffPolicyAlgorithm):
 
         :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
         :param total_timesteps: environment steps on the task
-        :param mode: ``"pearlorg"`` or ``"pearlgrad"`` (case-insensitive)
+        :param mode: ``"pearlorg"`` or ``"pearlgrad"`` (case-insensitive; None: ``default_adaptation_mode``, pearlorg)
         :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
             ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
             ``sb3_elue.elue.adaptation.adapt``
         :return: per-episode returns and successes
         """
         return adapt(
-            self, env, total_timesteps, mode=mode, modes=PEARL_ADAPTATION_MODES, hooks=PEARL_ADAPTATION_HOOKS, **kwargs
+            self,
+            env,
+            total_timesteps,
+            mode=mode or self.default_adaptation_mode,
+            modes=PEARL_ADAPTATION_MODES,
+            hooks=PEARL_ADAPTATION_HOOKS,
+            **kwargs,
         )

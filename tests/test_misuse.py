@@ -1,0 +1,70 @@
+"""What SB3 users try first and must not get silently: wrappers that break the belief, SB3's policy names, budgets
+that take no gradient step. One list of checks, run for every meta-RL algorithm."""
+
+import warnings
+
+import pytest
+import torch as th
+from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
+
+from sb3_elue import ELUE, PEARL, MetaEvalCallback, make_meta_vec_env
+from tiny import PEARL_TINY, TINY
+
+ENV_ID = "sb3_elue/PointGoal-v0"
+ALGORITHMS = {"ELUE": (ELUE, "BeliefPolicy", TINY), "PEARL": (PEARL, "PEARLPolicy", PEARL_TINY)}
+
+
+@pytest.fixture(params=list(ALGORITHMS))
+def algorithm(request):
+    previous = th.get_num_threads()
+    th.set_num_threads(1)
+    yield ALGORITHMS[request.param]
+    th.set_num_threads(previous)
+
+
+def env():
+    return make_meta_vec_env(ENV_ID, n_envs=1, seed=0)
+
+
+@pytest.mark.parametrize(
+    "wrap, name",
+    [
+        (lambda e: VecNormalize(e, norm_obs_keys=["observation"]), "VecNormalize"),
+        (lambda e: VecFrameStack(e, 2), "VecFrameStack"),
+    ],
+)
+def test_wrappers_that_break_the_belief_are_refused(algorithm, tmp_path, wrap, name):
+    cls, policy, tiny = algorithm
+    with pytest.raises(ValueError, match=f"wrapped in {name}.*remove the {name} wrapper"):
+        cls(policy, wrap(env()), **tiny)
+    model = cls(policy, env(), **tiny)
+    with pytest.raises(ValueError, match=f"wrapped in {name}"):
+        model.set_env(wrap(env()))
+    model.save(tmp_path / "model.zip")
+    with pytest.raises(ValueError, match=f"wrapped in {name}"):
+        cls.load(tmp_path / "model.zip", env=wrap(env()))
+
+
+@pytest.mark.parametrize("name", ["MlpPolicy", "MultiInputPolicy"])
+def test_sb3_policy_names_point_to_the_algorithms_policy(algorithm, name):
+    cls, policy, tiny = algorithm
+    with pytest.raises(ValueError, match=f"Unknown policy '{name}' for {cls.__name__}.*does not apply.*'{policy}'"):
+        cls(name, env(), **tiny)
+
+
+def test_a_budget_within_learning_starts_warns(algorithm):
+    cls, policy, tiny = algorithm
+    model = cls(policy, env(), **{**tiny, "learning_starts": 50})
+    with pytest.warns(UserWarning, match="learn\\(\\) ends at 40 env steps but learning_starts is 50: no gradient step"):
+        model.learn(40)
+    assert model._n_updates == 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # continuing past learning_starts takes gradient steps: no warning
+        model.learn(20, reset_num_timesteps=False)
+    assert model._n_updates > 0
+
+
+def test_meta_eval_callback_is_importable_from_the_top_level():
+    from sb3_elue.common.callbacks import MetaEvalCallback as where_it_lives
+
+    assert MetaEvalCallback is where_it_lives

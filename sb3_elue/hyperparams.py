@@ -1,5 +1,5 @@
 """
-The hyperparameters of ``zoo_configs/*.yml`` as constructor arguments, for Python code that runs them outside the zoo
+The hyperparameters of ``sb3_elue/zoo_configs/*.yml`` as constructor arguments, for Python code that runs them outside the zoo
 (benchmarks, tests): one home for every hyperparameter set, the YAML, read the way the zoo reads it.
 
     from sb3_elue.hyperparams import zoo_entry
@@ -12,7 +12,8 @@ from typing import Any
 
 import yaml
 
-ZOO_CONFIGS = Path(__file__).resolve().parents[1] / "zoo_configs"  # a source checkout's YAMLs
+# Package data, so an installed (not only an editable) package has them; a checkout's zoo_configs/ links here.
+ZOO_CONFIGS = Path(__file__).resolve().parent / "zoo_configs"
 # Keys the zoo consumes itself; the rest are the algorithm's constructor arguments.
 ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "callback")
 
@@ -23,7 +24,7 @@ def zoo_entry(algo: str, env_id: str, config_dir: str | Path = ZOO_CONFIGS) -> t
 
     :param algo: the YAML's name ("elue", "pearl")
     :param env_id: the env id
-    :param config_dir: the folder of the YAMLs (default: ``zoo_configs/`` of this source checkout)
+    :param config_dir: the folder of the YAMLs (default: the package's ``sb3_elue/zoo_configs/``)
     :return: (hyperparameters without the zoo's own keys, env_kwargs); empty when the file does not exist
     """
     path = Path(config_dir) / f"{algo}.yml"

@@ -1,21 +1,27 @@
 """
-RL Zoo integration: run rl_zoo3's own scripts with ELUE (and the PEARL baseline, ``--algo pearl`` with
-``zoo_configs/pearl.yml``) registered in its registries.
+RL Zoo integration: run rl_zoo3's own scripts with ELUE (and the PEARL baseline, ``--algo pearl``) registered in its
+registries; ``python -m sb3_elue.zoo --help`` says what differs from the plain zoo.
 
-    python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0 -conf zoo_configs/elue.yml
+    python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0
     python -m sb3_elue.zoo enjoy --algo elue --env sb3_elue/PointGoal-v0 -f logs --no-render
-    python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0 -conf zoo_configs/elue.yml \\
+    python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0 \\
         -optimize --storage sqlite:///elue.db --study-name point-goal --n-trials 20
 
 The commands are the zoo's ``train`` and ``enjoy``, with all their flags (rl_zoo3's plot scripts need no ELUE: run
 them with ``python -m rl_zoo3.cli``); ELUE and PEARL only add themselves to ``ALGOS``, ``HYPERPARAMS_SAMPLER``
-and ``HYPERPARAMS_CONVERTER``. One default differs, because meta-RL is scored on held-out tasks: unless a ``split``
-is given, the zoo's evaluation env (``train``: ``--eval-env-kwargs``, used by EvalCallback and by each trial of
-``-optimize``) and the env of ``enjoy`` (``--env-kwargs``) use the test split. See docs/zoo.md.
+and ``HYPERPARAMS_CONVERTER``. The launcher changes defaults only, each where meta-RL or our YAMLs need it:
+``-conf`` defaults to the package's YAML of the algorithm (``sb3_elue/zoo_configs/``); unless a ``split`` is given,
+the zoo's evaluation env (``train``: ``--eval-env-kwargs``, used by EvalCallback and by each trial of ``-optimize``)
+and the env of ``enjoy`` (``--env-kwargs``) use the test split; ``--trial-id`` fails where the zoo would ignore it;
+``-optimize`` creates its study before the zoo joins it, so that workers started at once do not race. See
+docs/zoo.md.
 """
 
 import argparse
+import random
 import sys
+import time
+from pathlib import Path
 from typing import Any
 
 import optuna
@@ -23,13 +29,43 @@ from rl_zoo3.enjoy import enjoy
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from rl_zoo3.train import train
 from rl_zoo3.utils import ALGOS
+from sqlalchemy import exc as sqlalchemy_exc
 
 from sb3_elue import ELUE, PEARL
+from sb3_elue.hyperparams import ZOO_CONFIGS
 
 ALGO = "elue"
 PEARL_ALGO = "pearl"
 TEST_SPLIT = "split:'test'"  # a zoo StoreDict entry: "key:python expression"
 ENV_KWARGS_FLAGS = ("--env-kwargs", "--eval-env-kwargs")
+PROG = "python -m sb3_elue.zoo"
+COMMANDS = {"train": train, "enjoy": enjoy}
+# The flags the launcher reads itself, per command (exact names only: it refuses abbreviations, which it could not read)
+READ_FLAGS = {
+    "train": (
+        *ENV_KWARGS_FLAGS,
+        *("--algo", "-conf", "--conf-file", "-optimize", "--optimize-hyperparameters"),
+        *("--storage", "--study-name", "--trial-id"),
+    ),
+    "enjoy": ENV_KWARGS_FLAGS,
+}
+# Full zoo flags that are prefixes of flags read above: the zoo reads a prefix of them as its own or as ambiguous.
+SHORTER_ZOO_FLAGS = ("--env",)
+ZOO_DEFAULT_ALGO, ZOO_DEFAULT_ENV = "ppo", "CartPole-v1"  # rl_zoo3.train's defaults of --algo and --env
+# -conf defaults: our algorithms' YAMLs always; rl2.yml configures the zoo's own ppo_lstm, for our task families only.
+CONFIG_FILES = {ALGO: "elue.yml", PEARL_ALGO: "pearl.yml"}
+TASK_FAMILY_CONFIG_FILES = {"ppo_lstm": "rl2.yml"}
+TASK_FAMILY_PREFIX = "sb3_elue/"
+# What a new study's storage raises in the workers that lose the race to create its schema: sqlite "UNIQUE constraint
+# failed: alembic_version" (IntegrityError), "table ... already exists" and "database is locked" (OperationalError);
+# PostgreSQL duplicate keys of pg_type (IntegrityError) or "relation ... already exists" (ProgrammingError).
+STORAGE_RACE_ERRORS = (
+    sqlalchemy_exc.IntegrityError,
+    sqlalchemy_exc.OperationalError,
+    sqlalchemy_exc.ProgrammingError,
+    optuna.exceptions.StorageInternalError,
+)
+STUDY_RETRY_DELAY = 1.0  # seconds, times a random factor in [1, 2): enough for the other worker to finish the schema
 
 # Sizes of the networks the sampler chooses from ("large" is the authors' configuration).
 NET_ARCHS = {"small": [64, 64], "medium": [256, 256], "large": [256, 256, 256]}
@@ -167,20 +203,55 @@ def register() -> None:
     HYPERPARAMS_CONVERTER[PEARL_ALGO] = convert_pearl_params
 
 
-def _env_kwargs_parser(*flags: str) -> argparse.ArgumentParser:
+HELP = f"""usage: {PROG} {{train,enjoy}} [rl_zoo3 arguments]
+
+rl_zoo3's own scripts (rl_zoo3 2.9) with ELUE and PEARL in its registries (--algo elue, --algo pearl). Every zoo
+flag keeps its meaning: `{PROG} train --help` lists them.
+
+commands:
+  train        train an agent (rl_zoo3.train); with -optimize, an Optuna hyperparameter search
+  enjoy        run a trained agent (rl_zoo3.enjoy); give --no-render for the sb3_elue task families
+
+what differs from python -m rl_zoo3.train / enjoy:
+  -conf        defaults to the package's YAML of the algorithm (sb3_elue/zoo_configs/, also zoo_configs/ in a
+               checkout): elue.yml for --algo elue, pearl.yml for --algo pearl, rl2.yml for --algo ppo_lstm on an
+               sb3_elue/ env; the zoo's own hyperparams folder otherwise
+  test split   evaluation uses the held-out tasks unless you give a split: train adds --eval-env-kwargs
+               <your --env-kwargs> split:'test' (the EvalCallback, each -optimize trial); enjoy adds split:'test'
+               to its --env-kwargs
+  --trial-id   fails without --storage and --study-name, and for trial 0 (the zoo would silently train with the
+               YAML's values instead)
+  -optimize    with --storage and --study-name, creates the study (direction maximize) before the zoo joins it,
+               retrying once, so workers started at the same moment on a new sqlite or PostgreSQL study do not race
+  full names   the flags the launcher reads must be written in full: --env-kwargs, --eval-env-kwargs, --algo,
+               -conf/--conf-file, -optimize/--optimize-hyperparameters, --storage, --study-name, --trial-id
+
+examples:
+  {PROG} train --algo elue --env sb3_elue/PointGoal-v0
+  {PROG} enjoy --algo elue --env sb3_elue/PointGoal-v0 -f logs --no-render
+  {PROG} train --algo elue --env sb3_elue/PointGoal-v0 -optimize --n-trials 20 \\
+      --storage sqlite:///elue.db --study-name point-goal     # the same command in every worker
+
+docs/zoo.md has the details."""
+
+
+def _parser(*flags: str) -> argparse.ArgumentParser:
     # Exact flag names only: ``--env`` (another zoo flag) is a prefix of ``--env-kwargs``.
-    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser = argparse.ArgumentParser(prog=PROG, add_help=False, allow_abbrev=False)
     for flag in flags:
         parser.add_argument(flag, nargs="+")
     return parser
 
 
-def _check_not_abbreviated(args: list[str]) -> None:
+def _check_not_abbreviated(args: list[str], flags: tuple[str, ...] = ENV_KWARGS_FLAGS) -> None:
     for token in args:
         name = token.split("=")[0]
-        for flag in ENV_KWARGS_FLAGS:
-            if len(name) > len("--env") and name != flag and flag.startswith(name):
-                raise SystemExit(f"sb3_elue.zoo: write {flag} in full (it reads it to default to the test split), not {name}.")
+        dashes = len(name) - len(name.lstrip("-"))
+        if not dashes or len(name) == dashes or any(full.startswith(name) for full in SHORTER_ZOO_FLAGS):
+            continue
+        for flag in flags:
+            if name != flag and flag.startswith(name) and not flag.startswith("-" * (dashes + 1)):
+                raise SystemExit(f"{PROG}: write {flag} in full, not {name} (the launcher reads it, and only in full).")
 
 
 def _has_split(entries: list[str] | None) -> bool:
@@ -202,16 +273,34 @@ def meta_test_defaults(command: str, args: list[str]) -> list[str]:
     """
     _check_not_abbreviated(args)
     if command == "train":
-        known, _ = _env_kwargs_parser(*ENV_KWARGS_FLAGS).parse_known_args(args)
+        known, _ = _parser(*ENV_KWARGS_FLAGS).parse_known_args(args)
         if known.eval_env_kwargs is not None:
             return args
         env_kwargs = known.env_kwargs or []
         return [*args, "--eval-env-kwargs", *env_kwargs, *([] if _has_split(env_kwargs) else [TEST_SPLIT])]
-    known, rest = _env_kwargs_parser("--env-kwargs").parse_known_args(args)
+    known, rest = _parser("--env-kwargs").parse_known_args(args)
     if _has_split(known.env_kwargs):
         return args
     # The zoo keeps the last --env-kwargs only: the user's entries move into ours.
     return [*rest, "--env-kwargs", *(known.env_kwargs or []), TEST_SPLIT]
+
+
+def train_options(args: list[str]) -> argparse.Namespace:
+    """
+    The flags of the zoo's ``train`` that the launcher reads (written in full), with the zoo's defaults.
+
+    :param args: arguments of ``train``
+    :return: ``algo``, ``env``, ``conf_file``, ``optimize``, ``storage``, ``study_name`` and ``trial_id``
+    """
+    _check_not_abbreviated(args, READ_FLAGS["train"])
+    parser = argparse.ArgumentParser(prog=f"{PROG} train", add_help=False, allow_abbrev=False)
+    parser.add_argument("--algo", default=ZOO_DEFAULT_ALGO)
+    parser.add_argument("--env", default=ZOO_DEFAULT_ENV)
+    parser.add_argument("-conf", "--conf-file")
+    parser.add_argument("-optimize", "--optimize-hyperparameters", dest="optimize", action="store_true")
+    for flag in ("--storage", "--study-name", "--trial-id"):
+        parser.add_argument(flag)
+    return parser.parse_known_args(args)[0]
 
 
 def check_trial_id(args: list[str]) -> None:
@@ -221,19 +310,97 @@ def check_trial_id(args: list[str]) -> None:
 
     :param args: arguments of ``train``
     """
-    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
-    for flag in ("--trial-id", "--storage", "--study-name"):
-        parser.add_argument(flag)
-    known, _ = parser.parse_known_args(args)
-    if known.trial_id is None:
+    options = train_options(args)
+    if options.trial_id is None:
         return
-    if known.storage is None or known.study_name is None:
+    if options.storage is None or options.study_name is None:
         raise SystemExit("--trial-id needs --storage and --study-name (the study that holds the trial).")
-    if int(known.trial_id) == 0:
+    if int(options.trial_id) == 0:
         raise SystemExit(
             "rl_zoo3 ignores --trial-id 0 (it tests the id for truth): write trial 0's values into a config file "
             "(docs/zoo.md, 'Optimize hyperparameters') and train with -conf."
         )
+
+
+def default_config(algo: str, env_id: str) -> Path | None:
+    """
+    The YAML that ``-conf`` defaults to: the package's file of ``algo`` (``sb3_elue/zoo_configs/``).
+
+    :param algo: the zoo's ``--algo``
+    :param env_id: the zoo's ``--env``
+    :return: the file, or None where the zoo's own ``hyperparams/<algo>.yml`` stays the default
+    """
+    name = CONFIG_FILES.get(algo)
+    if name is None and env_id.startswith(TASK_FAMILY_PREFIX):
+        name = TASK_FAMILY_CONFIG_FILES.get(algo)
+    return None if name is None else ZOO_CONFIGS / name
+
+
+def with_default_config(args: list[str]) -> list[str]:
+    """
+    The arguments of ``train`` with ``-conf <default_config(...)>`` added when they give no ``-conf``.
+
+    :param args: arguments of ``train``
+    :return: the arguments to run it with
+    """
+    options = train_options(args)
+    config = default_config(options.algo, options.env)
+    if options.conf_file is not None or config is None:
+        return args
+    return [*args, "-conf", str(config)]
+
+
+def _zoo_storage(storage: str) -> str | optuna.storages.BaseStorage:
+    # As rl_zoo3's ExperimentManager.hyperparameters_optimization: a path ending in .log is a journal file.
+    if not storage.endswith(".log"):
+        return storage
+    Path(storage).parent.mkdir(parents=True, exist_ok=True)
+    return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))  # type: ignore[attr-defined]
+
+
+def create_study(storage: str, study_name: str, retry_delay: float = STUDY_RETRY_DELAY) -> optuna.Study:
+    """
+    Create (or load) the study that ``-optimize`` joins, as the zoo's ``optuna.create_study(storage=...,
+    study_name=..., load_if_exists=True, direction="maximize")`` does, retrying once: workers started at once on a
+    new storage all create its schema, and all but one fail (``UNIQUE constraint failed: alembic_version``).
+
+    :param storage: the zoo's ``--storage`` (a database URL, or a journal file ending in ``.log``)
+    :param study_name: the zoo's ``--study-name``
+    :param retry_delay: seconds to wait before the retry (times a random factor in [1, 2), so retries spread out)
+    :return: the study
+    """
+
+    def attempt() -> optuna.Study:
+        return optuna.create_study(
+            storage=_zoo_storage(storage), study_name=study_name, load_if_exists=True, direction="maximize"
+        )
+
+    try:
+        return attempt()
+    except STORAGE_RACE_ERRORS:
+        time.sleep(retry_delay * (1.0 + random.random()))
+    try:
+        return attempt()
+    except STORAGE_RACE_ERRORS as error:
+        raise SystemExit(
+            f"{PROG}: could not create or load the study {study_name!r} in --storage {storage} (tried twice): "
+            f"{error}\nCheck that the URL is right and the database reachable, or create the study first: optuna "
+            f"create-study --storage {storage} --study-name {study_name} --direction maximize"
+        ) from error
+
+
+def prepare_train(args: list[str]) -> list[str]:
+    """
+    Checks and set-up before the zoo's ``train``: ``--trial-id``, the default ``-conf``, the ``-optimize`` study.
+
+    :param args: arguments of ``train``
+    :return: the arguments to run it with
+    """
+    check_trial_id(args)
+    options = train_options(args)
+    if options.optimize and options.storage is not None and options.study_name is not None:
+        create_study(options.storage, options.study_name)
+    return meta_test_defaults("train", with_default_config(args))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -243,16 +410,18 @@ def main(argv: list[str] | None = None) -> None:
     :param argv: the script and its arguments (default: ``sys.argv[1:]``)
     """
     argv = sys.argv[1:] if argv is None else argv
-    scripts = {"train": train, "enjoy": enjoy}
-    if not argv or argv[0] not in scripts:
-        raise SystemExit("usage: python -m sb3_elue.zoo {train,enjoy} [rl_zoo3 arguments]")
+    if argv[:1] in (["-h"], ["--help"]):
+        print(HELP)
+        return
+    if not argv or argv[0] not in COMMANDS:
+        print(HELP if not argv else f"{PROG}: unknown command {argv[0]!r}\n\n{HELP}", file=sys.stderr)
+        raise SystemExit(2)
     command, args = argv[0], argv[1:]
-    if command == "train":
-        check_trial_id(args)
     register()
+    args = prepare_train(args) if command == "train" else meta_test_defaults(command, args)
     # The zoo's scripts parse sys.argv
-    sys.argv = [f"{sys.argv[0]} {command}", *meta_test_defaults(command, args)]
-    scripts[command]()
+    sys.argv = [f"{PROG} {command}", *args]
+    COMMANDS[command]()
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""sb3_elue.plots: the paper's figures from logged CSVs (what is drawn is the data, averaged over runs)."""
+"""sb3_elue.plots: the paper's figures from logged CSVs, and RL Zoo runs' curves (what is drawn is the data, averaged
+over runs)."""
 
 import csv
 
@@ -11,10 +12,13 @@ from sb3_elue.plots import (
     TRAJECTORY_COLUMNS,
     main,
     plot_adaptation,
+    plot_evaluations,
     plot_meta_test_episodes,
     plot_meta_training,
+    plot_monitor,
     plot_trajectories,
     read_csv,
+    read_monitor,
     record_trajectories,
 )
 from tiny import TINY
@@ -165,3 +169,83 @@ def test_plots_command_line(tmp_path, capsys):
     for name in ("a.png", "t.png"):
         assert (tmp_path / name).read_bytes()[:8] == PNG
     assert capsys.readouterr().out.count("wrote") == 2
+
+
+def monitor_csv(path, t_start: float, episodes: list[tuple[float, int, float, bool]]) -> str:
+    """An SB3 Monitor file as the zoo writes it: a JSON first line, then r, l, t and the YAML's info_keywords."""
+    lines = [f'#{{"t_start": {t_start}, "env_id": "sb3_elue/PointGoal-v0"}}', "r,l,t,is_success,task_id"]
+    lines += [f"{r},{length},{t},{success},{i}" for i, (r, length, t, success) in enumerate(episodes)]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_read_csv_skips_the_monitor_header_and_reads_booleans(tmp_path):
+    path = monitor_csv(tmp_path / "0.monitor.csv", 100.0, [(-1.5, 20, 0.5, False), (-0.5, 20, 1.0, True)])
+    columns = read_csv(path)
+    assert set(columns) == {"r", "l", "t", "is_success", "task_id"}
+    np.testing.assert_array_equal(columns["r"], [-1.5, -0.5])
+    np.testing.assert_array_equal(columns["is_success"], [0.0, 1.0])
+
+
+def test_monitor_curve_merges_a_runs_envs_by_end_time(tmp_path):
+    """n_envs: 2 writes 0.monitor.csv and 1.monitor.csv; episodes are taken in the order they ended (as SB3's
+    load_results), the steps being the lengths summed over both envs."""
+    run = tmp_path / "logs" / "elue" / "sb3_elue-PointGoal-v0_1"
+    monitor_csv(run / "0.monitor.csv", 100.0, [(-4.0, 20, 1.0, False), (-2.0, 20, 3.0, True)])
+    monitor_csv(run / "1.monitor.csv", 101.5, [(-3.0, 10, 0.0, False)])  # ended at 101.5, between the two above
+    episodes = read_monitor(run)
+    np.testing.assert_array_equal(episodes["r"], [-4.0, -3.0, -2.0])
+    np.testing.assert_array_equal(episodes["timesteps"], [20, 30, 50])
+    other = tmp_path / "logs" / "elue" / "sb3_elue-PointGoal-v0_2"
+    monitor_csv(other / "0.monitor.csv", 0.0, [(-6.0, 20, 1.0, False), (-4.0, 20, 2.0, False), (-2.0, 10, 3.0, True)])
+
+    figure = plot_monitor({"ELUE": [run, other]}, tmp_path / "monitor.png", window=1)
+    assert (tmp_path / "monitor.png").read_bytes()[:8] == PNG
+    returns, success = figure.axes
+    (line,) = returns.get_lines()
+    np.testing.assert_array_equal(line.get_xdata(), [20, 30, 50])  # the first run's steps
+    np.testing.assert_allclose(line.get_ydata(), [-5.0, -4.0, -2.0])  # the second run interpolated at 30: -5
+    assert [t.get_text() for t in returns.get_legend().get_texts()] == ["ELUE (2 runs)"]
+    np.testing.assert_allclose(success.get_lines()[0].get_ydata(), [0.0, 0.0, 1.0])
+    figure = plot_monitor([run, other])
+    assert [line.get_label() for line in figure.axes[0].get_lines()] == [run.name, other.name], "labelled by run"
+
+
+def evaluations_npz(path, successes: bool = True) -> str:
+    data = {"timesteps": np.array([100, 200]), "results": np.array([[-10.0, -8.0], [-4.0, -2.0]])}
+    data["ep_lengths"] = np.full((2, 2), 20)
+    if successes:
+        data["successes"] = np.array([[False, False], [True, False]])
+    np.savez(path, **data)
+    return str(path)
+
+
+def test_evaluations_curve_is_the_mean_per_evaluation(tmp_path):
+    (tmp_path / "run").mkdir()
+    evaluations_npz(tmp_path / "run" / "evaluations.npz")
+    figure = plot_evaluations([tmp_path / "run"], tmp_path / "evaluations.png")
+    assert (tmp_path / "evaluations.png").read_bytes()[:8] == PNG
+    returns, success = (ax.get_lines()[0] for ax in figure.axes)
+    np.testing.assert_array_equal(returns.get_xdata(), [100, 200])
+    np.testing.assert_array_equal(returns.get_ydata(), [-9.0, -3.0])
+    np.testing.assert_array_equal(success.get_ydata(), [0.0, 0.5])
+    figure = plot_evaluations([evaluations_npz(tmp_path / "no_success.npz", successes=False)])
+    assert len(figure.axes) == 1, "no success panel where the env reports none"
+
+
+def test_plots_command_line_reads_zoo_runs_and_says_what_is_wrong(tmp_path, capsys):
+    run = tmp_path / "sb3_elue-PointGoal-v0_1"
+    monitor = monitor_csv(run / "0.monitor.csv", 0.0, [(-4.0, 20, 1.0, False), (-2.0, 20, 2.0, True)])
+    evaluations_npz(run / "evaluations.npz")
+    main(["monitor", str(run), f"mine={monitor}", "--out", str(tmp_path / "m.png"), "--window", "2"])
+    main(["evaluations", str(run), "--out", str(tmp_path / "e.png")])
+    assert (tmp_path / "m.png").read_bytes()[:8] == PNG and (tmp_path / "e.png").read_bytes()[:8] == PNG
+    for argv, message in (
+        (["training", monitor], "SB3 Monitor file"),  # the crash of the issue: now a pointer to the right kind
+        (["monitor", str(tmp_path)], "holds no *monitor.csv"),
+        (["evaluations", str(tmp_path)], "evaluations.npz does not exist"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--out", str(tmp_path / "x.png")])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err

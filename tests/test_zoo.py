@@ -1,6 +1,9 @@
-"""RL Zoo integration: the zoo's own train / enjoy / optimize run ELUE from zoo_configs/elue.yml (via subprocesses, with
-the registries set exactly as a user's ``python -m sb3_elue.zoo`` sets them), plus the YAML and the search space."""
+"""RL Zoo integration: the zoo's own train / enjoy run ELUE from zoo_configs/elue.yml (via subprocesses, with the
+registries set exactly as a user's ``python -m sb3_elue.zoo`` sets them), the launcher's help and defaults, the YAML,
+the search space, and the plots of a zoo run. Sweeps (``-optimize`` workers) are in test_zoo_sweeps.py."""
 
+import configparser
+import glob
 import inspect
 import subprocess
 import sys
@@ -12,11 +15,21 @@ import optuna
 import pytest
 import yaml
 
-from sb3_elue import ELUE, BeliefPolicy
+from sb3_elue import ELUE, BeliefPolicy, plots
 from sb3_elue.demo import ENV_ID, POINT_GOAL_HYPERPARAMS
-from sb3_elue.zoo import check_trial_id, convert_elue_params, main, meta_test_defaults, sample_elue_params
+from sb3_elue.hyperparams import ZOO_CONFIGS
+from sb3_elue.zoo import (
+    READ_FLAGS,
+    check_trial_id,
+    convert_elue_params,
+    main,
+    meta_test_defaults,
+    sample_elue_params,
+    with_default_config,
+)
 
-CONFIG = Path(__file__).resolve().parents[1] / "zoo_configs" / "elue.yml"
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "zoo_configs" / "elue.yml"  # the path the docs give to -conf (a link to the package's file)
 RUN_NAME = "sb3_elue-PointGoal-v0"  # the zoo's folder name for the id: "/" becomes "-"
 # Zoo keys that are not ELUE constructor arguments
 ZOO_KEYS = {"n_timesteps", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "frame_stack", "callback"}
@@ -32,17 +45,19 @@ PAPER_ENV_IDS = [
 TINY = ["-n", "200", "--num-threads", "1", "-params", "learning_starts:100", "initial_embedding_steps:5"]
 
 
-def zoo(*args: str, cwd: Path) -> str:
-    """Run ``python -m sb3_elue.zoo`` as a user does; fail with its output."""
+def zoo(*args: str, cwd: Path, returncode: int = 0) -> str:
+    """Run ``python -m sb3_elue.zoo`` as a user does; fail with its output unless it exits with ``returncode``."""
     result = subprocess.run(
         [sys.executable, "-m", "sb3_elue.zoo", *args], cwd=cwd, capture_output=True, text=True, timeout=120
     )
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+    assert result.returncode == returncode, result.stdout[-3000:] + result.stderr[-3000:]
     return result.stdout
 
 
-def train_args(*args: str) -> list[str]:
-    return ["train", "--algo", "elue", "--env", ENV_ID, "-conf", str(CONFIG), *TINY, *args]
+def train_args(*args: str, config: Path | None = CONFIG) -> list[str]:
+    """``train`` of ELUE on PointGoal at a tiny budget; ``config=None`` leaves -conf to the launcher's default."""
+    conf = [] if config is None else ["-conf", str(config)]
+    return ["train", "--algo", "elue", "--env", ENV_ID, *conf, *TINY, *args]
 
 
 def load_yaml(path: Path) -> dict:
@@ -58,34 +73,12 @@ def config() -> dict:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory) -> Path:
-    """A run of the zoo's train from the YAML, with the zoo's evaluation and a checkpoint."""
+    """A run of the zoo's train without -conf (the launcher's default: the package's elue.yml), with the zoo's
+    evaluation and a checkpoint."""
     root = tmp_path_factory.mktemp("zoo")
-    zoo(*train_args("-f", "logs", "--seed", "3", "--eval-freq", "100", "--eval-episodes", "2", "--save-freq", "100"), cwd=root)
+    args = ("-f", "logs", "--seed", "3", "--eval-freq", "100", "--eval-episodes", "2", "--save-freq", "100")
+    zoo(*train_args(*args, config=None), cwd=root)
     return root
-
-
-@pytest.fixture(scope="module")
-def study(tmp_path_factory) -> tuple[Path, str, str, list[str]]:
-    """Two optimize workers started at once on one sqlite study, 2 trials each."""
-    root = tmp_path_factory.mktemp("optimize")
-    storage, name = f"sqlite:///{root / 'study.db'}", "point-goal"
-    # Create the study before the workers, as docs/zoo.md says (two processes creating an sqlite schema at once race).
-    optuna.create_study(storage=storage, study_name=name, direction="maximize")
-    args = train_args(
-        *("-f", "logs", "-optimize", "--n-trials", "2", "--storage", storage, "--study-name", name),
-        *("--eval-episodes", "2", "--pruner", "none", "--no-optim-plots"),
-    )
-    # Each worker its own seed (workers with the same seed would sample the same trials) and log file (a full pipe
-    # would stall a worker until the other ends).
-    logs = [root / f"worker{seed}.log" for seed in (1, 2)]
-    workers = []
-    for seed, log in enumerate(logs, start=1):
-        with open(log, "w") as file:
-            command = [sys.executable, "-m", "sb3_elue.zoo", *args, "--seed", str(seed)]
-            workers.append(subprocess.Popen(command, cwd=root, stdout=file, stderr=subprocess.STDOUT))
-    for worker, log in zip(workers, logs, strict=True):
-        assert worker.wait(timeout=120) == 0, log.read_text()[-3000:]
-    return root, storage, name, [log.read_text() for log in logs]
 
 
 def test_config_entries(config):
@@ -164,7 +157,9 @@ def test_train_writes_the_zoo_run_folder(trained):
     monitor = (run / "0.monitor.csv").read_text().splitlines()
     assert monitor[1] == "r,l,t,is_success,task_id" and len(monitor) > 2  # the YAML's monitor_kwargs
     assert load_yaml(run / RUN_NAME / "config.yml")["max_context"] == POINT_GOAL_HYPERPARAMS["max_context"]
-    assert load_yaml(run / RUN_NAME / "args.yml")["eval_env_kwargs"] == {"split": "test"}
+    saved_args = load_yaml(run / RUN_NAME / "args.yml")
+    assert saved_args["eval_env_kwargs"] == {"split": "test"}
+    assert saved_args["conf_file"] == str(ZOO_CONFIGS / "elue.yml"), "no -conf: the package's YAML"
     assert len(np.load(run / "evaluations.npz")["timesteps"]) == 2  # the EvalCallback ran at steps 100 and 200
 
 
@@ -193,23 +188,71 @@ def test_enjoy_carries_the_belief_state(trained, monkeypatch):
     assert counts[:3] == [0.0, 1.0, 2.0]  # a new task (no transition yet), then one transition more per step
 
 
-def test_optimize_workers_share_one_study(study):
-    _, storage, name, outputs = study
-    assert [output.count("finished with value") for output in outputs] == [2, 2]
-    trials = optuna.load_study(study_name=name, storage=storage).trials
-    assert len(trials) == 4 and all(t.state == optuna.trial.TrialState.COMPLETE for t in trials)
-    assert all("kl_weight" in t.params and "latent_dim" in t.params for t in trials)
+def test_help_lists_the_commands_and_what_differs(capsys):
+    output = zoo("--help", cwd=ROOT)
+    for text in ("train", "enjoy", "-conf", "sb3_elue/zoo_configs", "split:'test'", "--trial-id", "-optimize"):
+        assert text in output, text
+    assert all(flag in output for flag in READ_FLAGS["train"]), "every flag to write in full is named"
+    main(["-h"])
+    assert capsys.readouterr().out.strip() == output.strip()
+    for argv in ([], ["fit"]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 2
+        assert "{train,enjoy}" in capsys.readouterr().err
 
 
-def test_trial_id_retrains_a_stored_trial(study):
-    root, storage, name, _ = study
-    zoo(
-        *train_args("-f", "retrain", "--storage", storage, "--study-name", name, "--trial-id", "1", "--eval-freq", "-1"),
-        cwd=root,
-    )
-    params = optuna.load_study(study_name=name, storage=storage).trials[1].params
-    model = ELUE.load(root / "retrain" / "elue" / f"{RUN_NAME}_1" / f"{RUN_NAME}.zip")
-    expected = convert_elue_params(params)
-    assert model.kl_weight == params["kl_weight"] and model.max_context == params["max_context"]
-    assert model.batch_size == expected["batch_size"] and model.policy.latent_dim == params["latent_dim"]
-    assert model.policy.net_arch == expected["policy_kwargs"]["net_arch"]
+def test_conf_defaults_to_the_package_yaml():
+    def added(*args: str) -> list[str]:
+        """What the launcher appends to these train arguments."""
+        result = with_default_config(list(args))
+        assert result[: len(args)] == list(args)
+        return result[len(args) :]
+
+    assert added("--algo", "elue", "--env", ENV_ID) == ["-conf", str(ZOO_CONFIGS / "elue.yml")]
+    assert added("--env", "sb3_elue/ML1-reach-v3", "--algo", "pearl") == ["-conf", str(ZOO_CONFIGS / "pearl.yml")]
+    assert added("--algo", "ppo_lstm", "--env", ENV_ID) == ["-conf", str(ZOO_CONFIGS / "rl2.yml")], "RL2 on our tasks"
+    assert added("--algo", "ppo_lstm", "--env", "CartPole-v1") == [], "the zoo's own hyperparams/ppo_lstm.yml"
+    assert added("--algo", "sac", "--env", ENV_ID) == [] and added("--env", ENV_ID) == [], "the zoo's algorithms"
+    for given in (["-conf", "mine.yml"], ["--conf-file", "mine.yml"], ["--conf-file=mine.yml"]):
+        assert added("--algo", "elue", *given) == []
+    with pytest.raises(SystemExit, match="write --conf-file in full"):
+        with_default_config(["--algo", "elue", "--conf", "mine.yml"])
+    with pytest.raises(SystemExit, match="write --algo in full"):
+        with_default_config(["--alg", "elue"])
+
+
+def test_zoo_configs_are_package_data():
+    """One copy of the YAMLs, inside the package (an installed sb3_elue has them); zoo_configs/ links to it."""
+    assert (ROOT / "zoo_configs").is_symlink() and (ROOT / "zoo_configs").resolve() == ZOO_CONFIGS
+    names = {path.name for path in ZOO_CONFIGS.glob("*.yml")}
+    assert {"elue.yml", "pearl.yml", "rl2.yml"} <= names
+    setup = configparser.ConfigParser()
+    setup.read(ROOT / "setup.cfg")
+    patterns = setup["options.package_data"]["sb3_elue"].replace(",", " ").split()
+    packaged = {Path(path).name for pattern in patterns for path in glob.glob(str(ZOO_CONFIGS.parent / pattern))}
+    assert names <= packaged, "setup.cfg's package_data ships every YAML"
+
+
+def test_plots_draw_the_zoo_run(trained, tmp_path):
+    """The zoo's 0.monitor.csv (JSON first line, is_success and task_id columns) and evaluations.npz as curves."""
+    run = trained / "logs" / "elue" / f"{RUN_NAME}_1"
+    plots.main(["monitor", str(run), "--out", str(tmp_path / "monitor.png")])
+    plots.main(["evaluations", str(run), "--out", str(tmp_path / "evaluations.png")])
+    for name in ("monitor.png", "evaluations.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    rows = (run / "0.monitor.csv").read_text().splitlines()[2:]
+    returns, lengths = (np.array([float(row.split(",")[i]) for row in rows]) for i in (0, 1))
+    figure = plots.plot_monitor([run / "0.monitor.csv"])
+    returns_panel, success_panel = figure.axes
+    (line,) = returns_panel.get_lines()
+    assert line.get_label() == f"{RUN_NAME}_1", "labelled by the run folder"
+    np.testing.assert_array_equal(line.get_xdata(), np.cumsum(lengths))  # steps when each episode ended
+    np.testing.assert_allclose(line.get_ydata(), returns)
+    assert set(success_panel.get_lines()[0].get_ydata()) <= {0.0, 1.0}, "is_success, True / False as 1 / 0"
+
+    evaluations = np.load(run / "evaluations.npz")
+    (line, _) = (ax.get_lines()[0] for ax in plots.plot_evaluations([run]).axes)
+    np.testing.assert_array_equal(line.get_xdata(), [100, 200])
+    np.testing.assert_allclose(line.get_ydata(), evaluations["results"].mean(axis=1))

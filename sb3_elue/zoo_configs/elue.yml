@@ -1,5 +1,5 @@
 # ELUE hyperparameters in RL Zoo's format, keyed by env id:
-#   python -m sb3_elue.zoo train --algo elue --env sb3_elue/ML1-reach-v3 -conf zoo_configs/elue.yml
+#   python -m sb3_elue.zoo train --algo elue --env sb3_elue/ML1-reach-v3   (this file is the default -conf of --algo elue)
 # Values are the authors' public configuration (docs/algorithm.md, "Defaults and where they come from") unless a
 # comment says "our choice". Every key is documented in docs/zoo.md. Keys the zoo does not consume (policy, learning_rate, ...)
 # are ELUE's constructor arguments; env_kwargs go to the env factory (gym.make).

@@ -1,5 +1,5 @@
 # RL2 (Duan et al. 2016) as a configuration of sb3-contrib's RecurrentPPO (the zoo's `ppo_lstm`), keyed by env id:
-#   python -m sb3_elue.zoo train --algo ppo_lstm --env sb3_elue/PointGoal-v0 -conf zoo_configs/rl2.yml
+#   python -m sb3_elue.zoo train --algo ppo_lstm --env sb3_elue/PointGoal-v0   (the default -conf of ppo_lstm on sb3_elue/ ids)
 # (sb3_elue.zoo registers the sb3_elue/ ids and makes the eval env use the test split.)
 # The zoo applies `env_wrapper` to each env after its Monitor (SB3's make_vec_env): TrialEnv turns a trial of
 # `episodes_per_task` episodes into one recurrent episode with [state, previous action, previous reward, done flag]

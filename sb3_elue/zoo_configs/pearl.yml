@@ -1,5 +1,5 @@
 # PEARL (the baseline) hyperparameters in RL Zoo's format, keyed by env id:
-#   python -m sb3_elue.zoo train --algo pearl --env sb3_elue/ML1-reach-v3 -conf zoo_configs/pearl.yml
+#   python -m sb3_elue.zoo train --algo pearl --env sb3_elue/ML1-reach-v3   (this file is the default -conf of --algo pearl)
 # Values are PEARL's public configuration (katerakelly/oyster configs/default.py; docs/algorithm.md, section "PEARL")
 # unless a comment says "our choice". Keys the zoo does not consume are PEARL's constructor arguments; env_kwargs go
 # to the env factory (gym.make).

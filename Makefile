@@ -14,7 +14,7 @@ $(BIN)/.installed: setup.cfg pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(PIP_INSTALL) torch==2.13.0
-	$(PIP_INSTALL) -e ".[tests,zoo,plots,tensorboard]"
+	$(PIP_INSTALL) -e ".[tests,zoo,plots,video,tensorboard]"
 	touch $@
 
 venv: $(BIN)/.installed

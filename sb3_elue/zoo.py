@@ -3,7 +3,7 @@ RL Zoo integration: run rl_zoo3's own scripts with ELUE (and the PEARL baseline,
 registries; ``python -m sb3_elue.zoo --help`` says what differs from the plain zoo.
 
     python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0
-    python -m sb3_elue.zoo enjoy --algo elue --env sb3_elue/PointGoal-v0 -f logs --no-render
+    python -m sb3_elue.zoo enjoy --algo elue --env sb3_elue/PointGoal-v0 -f logs
     python -m sb3_elue.zoo train --algo elue --env sb3_elue/PointGoal-v0 \\
         -optimize --storage sqlite:///elue.db --study-name point-goal --n-trials 20
 
@@ -32,6 +32,7 @@ from rl_zoo3.utils import ALGOS
 from sqlalchemy import exc as sqlalchemy_exc
 
 from sb3_elue import ELUE, PEARL
+from sb3_elue.envs.rendering import display_available
 from sb3_elue.hyperparams import ZOO_CONFIGS
 
 ALGO = "elue"
@@ -210,7 +211,7 @@ flag keeps its meaning: `{PROG} train --help` lists them.
 
 commands:
   train        train an agent (rl_zoo3.train); with -optimize, an Optuna hyperparameter search
-  enjoy        run a trained agent (rl_zoo3.enjoy); give --no-render for the sb3_elue task families
+  enjoy        run a trained agent (rl_zoo3.enjoy); --no-render is added where there is no display
 
 what differs from python -m rl_zoo3.train / enjoy:
   -conf        defaults to the package's YAML of the algorithm (sb3_elue/zoo_configs/, also zoo_configs/ in a
@@ -403,6 +404,23 @@ def prepare_train(args: list[str]) -> list[str]:
     return meta_test_defaults("train", with_default_config(args))
 
 
+def headless_enjoy(args: list[str]) -> list[str]:
+    """
+    ``enjoy``'s arguments, with ``--no-render`` added where no window can open (the zoo would ask the env for
+    ``render_mode="human"``, which needs a display); a video is what to record there instead.
+
+    :param args: the arguments of ``enjoy``
+    """
+    if "--no-render" in args or display_available():
+        return args
+    print(
+        f"{PROG}: no display found: running enjoy with --no-render (record a trial as a video with "
+        "sb3_elue.common.video.record_trial_video or python -m sb3_elue.adapt --video, docs/envs.md)",
+        file=sys.stderr,
+    )
+    return [*args, "--no-render"]
+
+
 def main(argv: list[str] | None = None) -> None:
     """
     ``python -m sb3_elue.zoo train|enjoy [zoo arguments]``: rl_zoo3's script with ELUE and PEARL registered.
@@ -418,7 +436,7 @@ def main(argv: list[str] | None = None) -> None:
         raise SystemExit(2)
     command, args = argv[0], argv[1:]
     register()
-    args = prepare_train(args) if command == "train" else meta_test_defaults(command, args)
+    args = prepare_train(args) if command == "train" else headless_enjoy(meta_test_defaults(command, args))
     # The zoo's scripts parse sys.argv
     sys.argv = [f"{PROG} {command}", *args]
     COMMANDS[command]()

@@ -163,9 +163,21 @@ def test_train_writes_the_zoo_run_folder(trained):
     assert len(np.load(run / "evaluations.npz")["timesteps"]) == 2  # the EvalCallback ran at steps 100 and 200
 
 
-def test_enjoy_runs_the_saved_model(trained):
-    output = zoo("enjoy", "--algo", "elue", "--env", ENV_ID, "-f", "logs", "-n", "45", "--no-render", cwd=trained)
+def test_enjoy_runs_the_saved_model_headless_without_no_render(trained, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    output = zoo("enjoy", "--algo", "elue", "--env", ENV_ID, "-f", "logs", "-n", "45", cwd=trained)
     assert "2 Episodes" in output  # 20-step episodes
+
+
+def test_enjoy_renders_where_a_display_is(monkeypatch):
+    from sb3_elue.zoo import headless_enjoy
+
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("DISPLAY", ":0")
+    assert headless_enjoy(["--algo", "elue"]) == ["--algo", "elue"]
+    monkeypatch.delenv("DISPLAY")
+    assert headless_enjoy(["--algo", "elue"]) == ["--algo", "elue", "--no-render"]
 
 
 def test_enjoy_carries_the_belief_state(trained, monkeypatch):

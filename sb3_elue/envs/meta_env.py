@@ -100,7 +100,10 @@ class MetaTaskEnv(gym.Env):
         split: str | None = None,
     ):
         super().__init__()
-        self.metadata = {**self.metadata, "split": split}
+        # The env's render modes and frame rate, so that video recorders (SB3's VecVideoRecorder, gymnasium's
+        # RecordVideo, sb3_elue.common.video) play frames at the env's speed.
+        rendering: dict[str, Any] = {key: env.metadata[key] for key in ("render_modes", "render_fps") if key in env.metadata}
+        self.metadata = {**self.metadata, **rendering, "split": split}
         for name, space in (("observation", env.observation_space), ("action", env.action_space)):
             if not isinstance(space, spaces.Box) or len(space.shape) != 1:
                 raise TypeError(
@@ -260,6 +263,14 @@ class MetaTaskEnv(gym.Env):
         return self._observation(False), reward, bool(terminated), bool(truncated), self._info(info)
 
     def render(self):
+        """The env's frame: an ``H x W x 3`` uint8 array with ``render_mode="rgb_array"``, None otherwise."""
+        if self.render_mode is None:
+            # MuJoCo's renderer would fail on a None mode with "Unexpected mode"; say what to do instead.
+            gym.logger.warn(
+                "render() was called on an env made without a render_mode: make it with render_mode='rgb_array' "
+                "(render() returns frames) or render_mode='human' (a window)."
+            )
+            return None
         return self.env.render()
 
     def close(self):

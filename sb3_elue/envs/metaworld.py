@@ -20,6 +20,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling, _finite_box
+from sb3_elue.envs.rendering import DEFAULT_SIZE, check_render_mode, check_size, render_settings
 from sb3_elue.envs.splits import check_split, take_tasks
 
 # Copy of ``metaworld.ML1.ENV_NAMES`` (metaworld 3.1.1, tests check they agree): the ids are registered from it without
@@ -79,6 +80,11 @@ ML1_ENV_NAMES = (
 ML_BENCHMARKS = ("ML10", "ML45")
 MAX_PATH_LENGTH = 500  # Meta-World's own episode length: its step() raises beyond it
 DEFAULT_EPISODE_STEPS = 150  # the ELUE paper's episode length
+DEFAULT_CAMERA = "corner2"  # the whole table, the arm and the goal in view
+# Meta-World's corner cameras are defined upside down for gymnasium's renderer (which flips MuJoCo's bottom-up
+# pixel rows already): their frames are flipped back. Checked by eye on metaworld 3.1 (tests/test_envs.py checks
+# the flip is applied).
+UPSIDE_DOWN_CAMERAS = frozenset({"corner", "corner2", "corner3", "corner4"})
 
 
 def _import_metaworld():
@@ -108,21 +114,44 @@ class MetaWorldEnv(gym.Env):
     and episodes are truncated (``truncated=True``, never ``terminated``) after ``max_episode_steps``.
     A new task takes effect at the next ``reset()`` (Meta-World places goal and objects there).
 
+    Rendering is Meta-World's own (``render_mode`` "rgb_array" offscreen, "human" in MuJoCo's window), through
+    ``camera_name``; frames of the corner cameras are turned upright.
+
     :param env_classes: Meta-World env classes by env name (a benchmark's ``train_classes`` / ``test_classes``)
     :param task: the first task (a ``metaworld.types.Task``); it also fixes the spaces
     :param max_episode_steps: episode length, at most Meta-World's 500
+    :param render_mode: None, ``"rgb_array"`` or ``"human"``
+    :param camera_name: Meta-World camera: ``"corner"`` to ``"corner4"``, ``"topview"``, ``"behindGripper"``,
+        ``"gripperPOV"``, or None for MuJoCo's free camera
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+    # Meta-World's frame rate (80: 5 MuJoCo steps of 2.5 ms per env step)
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 80}  # noqa: RUF012
 
-    def __init__(self, env_classes: Mapping[str, type], task: Any, max_episode_steps: int = DEFAULT_EPISODE_STEPS):
+    def __init__(
+        self,
+        env_classes: Mapping[str, type],
+        task: Any,
+        max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+        render_mode: str | None = None,
+        camera_name: str | None = DEFAULT_CAMERA,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+    ):
         super().__init__()
         if not 1 <= max_episode_steps <= MAX_PATH_LENGTH:
             raise ValueError(
                 f"max_episode_steps must be in [1, {MAX_PATH_LENGTH}] (Meta-World's own limit), got {max_episode_steps}."
             )
+        check_size(width, height)
         self.env_classes = dict(env_classes)
         self.max_episode_steps = int(max_episode_steps)
+        self.render_mode = check_render_mode(render_mode, "Meta-World", mujoco=True)
+        # Each Sawyer env, made when its class is first needed, renders with these.
+        self._render_kwargs = dict(render_mode=render_mode, camera_name=camera_name, width=width, height=height)
+        self._flip = camera_name in UPSIDE_DOWN_CAMERAS
         self._envs: dict[str, Any] = {}
         self.set_task(task)
         self.observation_space = _finite_box(self.sawyer_env.observation_space)
@@ -138,7 +167,7 @@ class MetaWorldEnv(gym.Env):
         if env_name not in self._envs:
             if env_name not in self.env_classes:
                 raise ValueError(f"Task of env {env_name!r}, but this env only holds {sorted(self.env_classes)}.")
-            env = self.env_classes[env_name]()
+            env = self.env_classes[env_name](**self._render_kwargs)
             if self._envs:  # all v3 envs share 39-dim observations and 4-dim actions; fail loudly if one does not
                 reference = next(iter(self._envs.values()))
                 for space in ("observation_space", "action_space"):
@@ -166,6 +195,15 @@ class MetaWorldEnv(gym.Env):
         truncated = bool(truncated) or self._steps >= self.max_episode_steps
         return obs.astype(np.float32), float(reward), bool(terminated), truncated, info
 
+    def render(self) -> np.ndarray | None:
+        """The current task's frame (``render_mode="rgb_array"``, upright); None otherwise."""
+        if self.render_mode is None:
+            return None
+        frame = self.sawyer_env.render()
+        if frame is None or not self._flip:
+            return frame
+        return np.ascontiguousarray(frame[::-1])
+
     def close(self):
         for env in self._envs.values():
             env.close()
@@ -192,8 +230,9 @@ def _make(
     seed: int | None,
     max_episode_steps: int,
     task_sampling: TaskSampling,
+    render: dict[str, Any],
 ) -> MetaTaskEnv:
-    env = MetaWorldEnv(classes, tasks[0], max_episode_steps=max_episode_steps)
+    env = MetaWorldEnv(classes, tasks[0], max_episode_steps=max_episode_steps, **render)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
 
 
@@ -206,6 +245,10 @@ def make_ml1(
     task_seed: int = 0,
     max_episode_steps: int = DEFAULT_EPISODE_STEPS,
     task_sampling: TaskSampling = "uniform",
+    render_mode: str | None = None,
+    camera_name: str | None = DEFAULT_CAMERA,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/ML1-<task_name>``: one Meta-World task with goal (and object) positions varying across tasks, goal
@@ -223,13 +266,23 @@ def make_ml1(
     :param task_seed: seed of ``metaworld.ML1``, which fixes the task lists
     :param max_episode_steps: episode length (at most Meta-World's 500)
     :param task_sampling: "uniform" or "cycle"
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
     _check_ml1_name(task_name)
     check_split(split)
+    render = _render_settings(render_mode, camera_name, width, height)
     benchmark = _benchmark(task_name, task_seed)
     pool = benchmark.train_tasks if split == "train" else benchmark.test_tasks
     tasks = take_tasks(pool, num_tasks, f"ML1-{task_name}", split)
-    return _make(benchmark.train_classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling)
+    return _make(benchmark.train_classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling, render)
+
+
+def _render_settings(render_mode: str | None, camera_name: str | None, width: int, height: int) -> dict[str, Any]:
+    """The rendering arguments of :class:`MetaWorldEnv`, checked before the (slow) benchmark is built."""
+    return dict(render_settings(render_mode, width, height, "Meta-World"), camera_name=camera_name)
 
 
 def _make_ml(
@@ -241,13 +294,14 @@ def _make_ml(
     task_seed: int,
     max_episode_steps: int,
     task_sampling: TaskSampling,
+    render: dict[str, Any],
 ) -> MetaTaskEnv:
     check_split(split)
     benchmark = _benchmark(name, task_seed)
     classes = benchmark.train_classes if split == "train" else benchmark.test_classes
     pool = benchmark.train_tasks if split == "train" else benchmark.test_tasks
     tasks = take_tasks(_round_robin(pool, list(classes)), num_tasks, name, split)
-    return _make(classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling)
+    return _make(classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling, render)
 
 
 def make_ml10(
@@ -258,6 +312,10 @@ def make_ml10(
     task_seed: int = 0,
     max_episode_steps: int = DEFAULT_EPISODE_STEPS,
     task_sampling: TaskSampling = "uniform",
+    render_mode: str | None = None,
+    camera_name: str | None = DEFAULT_CAMERA,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/ML10``: Meta-World's ML10, 10 env classes for training and 5 others for testing, 50 goal positions
@@ -271,8 +329,13 @@ def make_ml10(
     :param task_seed: seed of ``metaworld.ML10``, which fixes the task lists
     :param max_episode_steps: episode length (at most Meta-World's 500)
     :param task_sampling: "uniform" or "cycle"
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
-    return _make_ml("ML10", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling)
+    render = _render_settings(render_mode, camera_name, width, height)
+    return _make_ml("ML10", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling, render)
 
 
 def make_ml45(
@@ -283,6 +346,10 @@ def make_ml45(
     task_seed: int = 0,
     max_episode_steps: int = DEFAULT_EPISODE_STEPS,
     task_sampling: TaskSampling = "uniform",
+    render_mode: str | None = None,
+    camera_name: str | None = DEFAULT_CAMERA,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/ML45``: Meta-World's ML45, 45 env classes for training and 5 others for testing; as
@@ -295,5 +362,10 @@ def make_ml45(
     :param task_seed: seed of ``metaworld.ML45``, which fixes the task lists
     :param max_episode_steps: episode length (at most Meta-World's 500)
     :param task_sampling: "uniform" or "cycle"
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
-    return _make_ml("ML45", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling)
+    render = _render_settings(render_mode, camera_name, width, height)
+    return _make_ml("ML45", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling, render)

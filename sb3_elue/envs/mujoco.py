@@ -1,7 +1,8 @@
 """
 PEARL's MuJoCo task families on Gymnasium's v5 envs: ``sb3_elue/HalfCheetahVel-v0``, ``sb3_elue/AntFwdBack-v0`` and
 ``sb3_elue/HumanoidDir-v0``. Each is a small wrapper that recomputes the reward from the v5 env's ``info`` for its
-task; observations are the v5 defaults (which leave out the x/y position).
+task; observations are the v5 defaults (which leave out the x/y position). Rendering is gymnasium's MujocoEnv's
+(``render_mode`` "rgb_array" offscreen, "human" in MuJoCo's window; its default tracking camera).
 
 ``gym.make(id, max_episode_steps=n)`` is taken by Gymnasium itself (a ``TimeLimit`` outside the MetaTaskEnv), not
 passed to the factory: it can shorten episodes below the factory's ``max_episode_steps`` but never lengthen them.
@@ -15,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling
+from sb3_elue.envs.rendering import DEFAULT_SIZE, render_settings
 from sb3_elue.envs.splits import check_split, take_tasks
 
 DEFAULT_EPISODE_STEPS = 150  # the ELUE paper's episode length
@@ -26,8 +28,19 @@ HUMANOID_VELOCITY_WEIGHT = 1.25
 class _TaskRewardWrapper(gym.Wrapper):
     """A Gymnasium MuJoCo env whose reward is :meth:`task_reward` of its ``info`` for the current task."""
 
-    def __init__(self, env_id: str, task: float, max_episode_steps: int, **env_kwargs: Any):
-        super().__init__(gym.make(env_id, max_episode_steps=max_episode_steps, disable_env_checker=True, **env_kwargs))
+    def __init__(
+        self,
+        env_id: str,
+        task: float,
+        max_episode_steps: int,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+        **env_kwargs: Any,
+    ):
+        frames = render_settings(render_mode, width, height, type(self).__name__)
+        env = gym.make(env_id, max_episode_steps=max_episode_steps, disable_env_checker=True, **frames, **env_kwargs)
+        super().__init__(env)
         self.set_task(task)
 
     def set_task(self, task: float) -> None:
@@ -48,10 +61,22 @@ class HalfCheetahVelEnv(_TaskRewardWrapper):
 
     :param target_velocity: initial task; ``set_task`` changes it
     :param max_episode_steps: episode length (truncation)
+    :param render_mode: None, ``"rgb_array"`` or ``"human"``
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
 
-    def __init__(self, target_velocity: float = 1.0, max_episode_steps: int = DEFAULT_EPISODE_STEPS):
-        super().__init__("HalfCheetah-v5", target_velocity, max_episode_steps, ctrl_cost_weight=0.05)
+    def __init__(
+        self,
+        target_velocity: float = 1.0,
+        max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+    ):
+        super().__init__(
+            "HalfCheetah-v5", target_velocity, max_episode_steps, render_mode, width, height, ctrl_cost_weight=0.05
+        )
 
     def task_reward(self, info: dict[str, Any]) -> float:
         return -abs(info["x_velocity"] - self.task) + info["reward_ctrl"]
@@ -65,10 +90,20 @@ class AntFwdBackEnv(_TaskRewardWrapper):
 
     :param direction: initial task, 1.0 or -1.0; ``set_task`` changes it
     :param max_episode_steps: episode length (truncation)
+    :param render_mode: None, ``"rgb_array"`` or ``"human"``
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
 
-    def __init__(self, direction: float = 1.0, max_episode_steps: int = DEFAULT_EPISODE_STEPS):
-        super().__init__("Ant-v5", direction, max_episode_steps)
+    def __init__(
+        self,
+        direction: float = 1.0,
+        max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+    ):
+        super().__init__("Ant-v5", direction, max_episode_steps, render_mode, width, height)
 
     def task_reward(self, info: dict[str, Any]) -> float:
         return self.task * info["x_velocity"] + info["reward_survive"] + info["reward_ctrl"] + info["reward_contact"]
@@ -82,10 +117,20 @@ class HumanoidDirEnv(_TaskRewardWrapper):
 
     :param direction: initial task (angle in radians); ``set_task`` changes it
     :param max_episode_steps: episode length (truncation)
+    :param render_mode: None, ``"rgb_array"`` or ``"human"``
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
 
-    def __init__(self, direction: float = 0.0, max_episode_steps: int = DEFAULT_EPISODE_STEPS):
-        super().__init__("Humanoid-v5", direction, max_episode_steps)
+    def __init__(
+        self,
+        direction: float = 0.0,
+        max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+    ):
+        super().__init__("Humanoid-v5", direction, max_episode_steps, render_mode, width, height)
 
     def set_task(self, task: float) -> None:
         super().set_task(task)
@@ -119,13 +164,14 @@ def _make_drawn(
     task_sampling: TaskSampling,
     num_train_tasks: int,
     num_test_tasks: int,
+    render: dict[str, Any],
 ) -> MetaTaskEnv:
     check_split(split)
     # Train and test are drawn together, so they never overlap.
     values = draw(num_train_tasks + num_test_tasks, task_seed)
     pool = values[:num_train_tasks] if split == "train" else values[num_train_tasks:]
     tasks = take_tasks([float(v) for v in pool], num_tasks, family, split)
-    env = env_cls(tasks[0], max_episode_steps=max_episode_steps)
+    env = env_cls(tasks[0], max_episode_steps=max_episode_steps, **render)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
 
 
@@ -139,6 +185,9 @@ def make_half_cheetah_vel(
     task_sampling: TaskSampling = "uniform",
     num_train_tasks: int = 40,
     num_test_tasks: int = 10,
+    render_mode: str | None = None,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/HalfCheetahVel-v0``. ``task_seed`` fixes the benchmark's target velocities; ``seed`` drives the task
@@ -153,9 +202,13 @@ def make_half_cheetah_vel(
     :param task_sampling: "uniform" or "cycle"
     :param num_train_tasks: size of the train split
     :param num_test_tasks: size of the test split
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
+    family = "HalfCheetahVel"
     return _make_drawn(
-        "HalfCheetahVel",
+        family,
         HalfCheetahVelEnv,
         half_cheetah_vel_tasks,
         split,
@@ -167,6 +220,7 @@ def make_half_cheetah_vel(
         task_sampling,
         num_train_tasks,
         num_test_tasks,
+        render_settings(render_mode, width, height, family),
     )
 
 
@@ -180,6 +234,9 @@ def make_humanoid_dir(
     task_sampling: TaskSampling = "uniform",
     num_train_tasks: int = 40,
     num_test_tasks: int = 10,
+    render_mode: str | None = None,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/HumanoidDir-v0``. ``task_seed`` fixes the benchmark's directions; ``seed`` drives the task sampler.
@@ -193,9 +250,13 @@ def make_humanoid_dir(
     :param task_sampling: "uniform" or "cycle"
     :param num_train_tasks: size of the train split
     :param num_test_tasks: size of the test split
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
+    family = "HumanoidDir"
     return _make_drawn(
-        "HumanoidDir",
+        family,
         HumanoidDirEnv,
         humanoid_dir_tasks,
         split,
@@ -207,6 +268,7 @@ def make_humanoid_dir(
         task_sampling,
         num_train_tasks,
         num_test_tasks,
+        render_settings(render_mode, width, height, family),
     )
 
 
@@ -218,6 +280,9 @@ def make_ant_fwd_back(
     task_seed: int = 0,
     max_episode_steps: int = DEFAULT_EPISODE_STEPS,
     task_sampling: TaskSampling = "uniform",
+    render_mode: str | None = None,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/AntFwdBack-v0``: two tasks, forward (1.0, task id 0) and backward (-1.0, task id 1). The benchmark
@@ -231,8 +296,12 @@ def make_ant_fwd_back(
     :param task_seed: unused (the tasks are fixed)
     :param max_episode_steps: episode length
     :param task_sampling: "uniform" or "cycle"
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
     check_split(split)
+    render = render_settings(render_mode, width, height, "AntFwdBack")
     tasks = take_tasks(list(ANT_DIRECTIONS), num_tasks, "AntFwdBack", split)
-    env = AntFwdBackEnv(tasks[0], max_episode_steps=max_episode_steps)
+    env = AntFwdBackEnv(tasks[0], max_episode_steps=max_episode_steps, **render)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)

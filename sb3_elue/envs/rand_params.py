@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling
+from sb3_elue.envs.rendering import DEFAULT_SIZE, render_settings
 from sb3_elue.envs.splits import check_split, take_tasks
 
 DEFAULT_EPISODE_STEPS = 200  # PEARL's max_path_length for these families
@@ -74,6 +75,9 @@ class _RandParamsEnv(gym.Wrapper):
 
     :param task: initial task (default: the default model); ``set_task`` changes it
     :param max_episode_steps: episode length (truncation)
+    :param render_mode: None, ``"rgb_array"`` or ``"human"`` (gymnasium's MujocoEnv rendering)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
 
     env_id: ClassVar[str]
@@ -81,8 +85,16 @@ class _RandParamsEnv(gym.Wrapper):
     # an env, e.g. the Oracle's task vector.
     param_shapes: ClassVar[dict[str, tuple[int, ...]]]
 
-    def __init__(self, task: RandParamsTask | None = None, max_episode_steps: int = DEFAULT_EPISODE_STEPS):
-        super().__init__(gym.make(self.env_id, max_episode_steps=max_episode_steps, disable_env_checker=True))
+    def __init__(
+        self,
+        task: RandParamsTask | None = None,
+        max_episode_steps: int = DEFAULT_EPISODE_STEPS,
+        render_mode: str | None = None,
+        width: int = DEFAULT_SIZE,
+        height: int = DEFAULT_SIZE,
+    ):
+        frames = render_settings(render_mode, width, height, type(self).__name__)
+        super().__init__(gym.make(self.env_id, max_episode_steps=max_episode_steps, disable_env_checker=True, **frames))
         self._model = self.env.unwrapped.model  # type: ignore[attr-defined]
         actual = {name: tuple(getattr(self._model, name).shape) for name in RAND_PARAMS}
         if actual != self.param_shapes:
@@ -149,6 +161,9 @@ def make_rand_params(
     task_sampling: TaskSampling = "uniform",
     num_train_tasks: int = 40,
     num_test_tasks: int = 10,
+    render_mode: str | None = None,
+    width: int = DEFAULT_SIZE,
+    height: int = DEFAULT_SIZE,
 ) -> MetaTaskEnv:
     """
     ``sb3_elue/HopperRandParams-v0`` (``robot="hopper"``) and ``sb3_elue/Walker2dRandParams-v0`` (``"walker2d"``).
@@ -165,13 +180,17 @@ def make_rand_params(
     :param task_sampling: "uniform" or "cycle"
     :param num_train_tasks: size of the train split (PEARL's 40)
     :param num_test_tasks: size of the test split (PEARL's 10)
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
+    :param width: frame width, pixels
+    :param height: frame height, pixels
     """
     if robot not in ROBOTS:
         raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}.")
     family, env_cls = ROBOTS[robot]
     check_split(split)
+    frames = render_settings(render_mode, width, height, family)
     drawn = env_cls.sample_tasks(num_train_tasks + num_test_tasks, task_seed)
     pool = drawn[:num_train_tasks] if split == "train" else drawn[num_train_tasks:]
     tasks = take_tasks(pool, num_tasks, family, split)
-    env = env_cls(tasks[0], max_episode_steps=max_episode_steps)
+    env = env_cls(tasks[0], max_episode_steps=max_episode_steps, **frames)
     return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)

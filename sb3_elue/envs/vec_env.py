@@ -10,6 +10,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
 from sb3_elue.envs.meta_env import MetaTaskEnv
+from sb3_elue.envs.registry import check_env_id
 
 
 def unwrap_meta_env(env: gym.Env) -> MetaTaskEnv:
@@ -25,8 +26,10 @@ def unwrap_meta_env(env: gym.Env) -> MetaTaskEnv:
 def make_registered_env(env_id: str, kwargs: dict[str, Any]) -> gym.Env:
     """
     ``gym.make``, except that ``max_episode_steps`` reaches our factories: gym.make keeps that keyword for an outer
-    TimeLimit, which can shorten a MetaTaskEnv's episodes but never lengthen them.
+    TimeLimit, which can shorten a MetaTaskEnv's episodes but never lengthen them. ``env_id`` may carry a module
+    prefix (``"sb3_elue:sb3_elue/PointGoal-v0"``); an unknown sb3_elue id fails with the list of families.
     """
+    env_id = check_env_id(env_id)
     spec = gym.spec(env_id)
     if "max_episode_steps" not in kwargs or spec.max_episode_steps is not None or not isinstance(spec.entry_point, str):
         return gym.make(env_id, **kwargs)
@@ -47,8 +50,9 @@ def make_meta_vec_env(
     """
     A VecEnv of ``n_envs`` task-sampling envs.
 
-    :param env_id_or_callable: a registered id (``"sb3_elue/PointGoal-v0"``) or a callable returning a MetaTaskEnv;
-        it is called with ``split=...`` and ``seed=...`` plus ``env_kwargs``
+    :param env_id_or_callable: a registered id (``"sb3_elue/PointGoal-v0"``, or with its module prefix,
+        ``"sb3_elue:sb3_elue/PointGoal-v0"``) or a callable returning a MetaTaskEnv; it is called with ``split=...``
+        and ``seed=...`` plus ``env_kwargs``
     :param n_envs: number of envs
     :param split: "train" or "test"
     :param seed: worker ``i`` gets ``seed + i`` (task sampler and env)
@@ -61,6 +65,8 @@ def make_meta_vec_env(
     """
     if n_envs < 1:
         raise ValueError(f"n_envs must be >= 1, got {n_envs}.")
+    if isinstance(env_id_or_callable, str):
+        check_env_id(env_id_or_callable)  # here, not in each worker: a typo fails once, with the list of families
 
     def make(rank: int) -> Callable[[], gym.Env]:
         def _init() -> gym.Env:

@@ -268,3 +268,15 @@ def test_plots_draw_the_zoo_run(trained, tmp_path):
     (line, _) = (ax.get_lines()[0] for ax in plots.plot_evaluations([run]).axes)
     np.testing.assert_array_equal(line.get_xdata(), [100, 200])
     np.testing.assert_allclose(line.get_ydata(), evaluations["results"].mean(axis=1))
+
+
+def test_adapt_cli_takes_a_zoo_run_folder(tmp_path):
+    """A zoo run with 2 envs and its own env kwargs, adapted by naming its folder: nothing is retyped."""
+    from sb3_elue.adapt import main as adapt_main
+
+    zoo(*train_args("-f", "logs", "--seed", "4", "-params", "n_envs:2", "--env-kwargs", "max_episode_steps:15"), cwd=tmp_path)
+    common = ["-f", str(tmp_path / "logs"), "--algo", "elue", "--env", ENV_ID, "--timesteps", "45", "--out", str(tmp_path)]
+    result = adapt_main([*common, "--mode", "inference", "--no-save"])
+    assert result["lengths"] == [15, 15, 15], "the run's max_episode_steps, read from its args.yml"
+    overridden = adapt_main([*common, "--mode", "inference", "--no-save", "--env-kwargs", "max_episode_steps:9"])
+    assert overridden["lengths"] == [9] * 5, "--env-kwargs update the run's"

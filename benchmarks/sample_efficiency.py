@@ -35,8 +35,6 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.baselines import (
-    ORACLE_DEFAULT_HYPERPARAMS,
-    ORACLE_POINT_GOAL_HYPERPARAMS,
     RL2_DEFAULT_HYPERPARAMS,
     RL2_DEFAULT_N_ENVS,
     RL2_POINT_GOAL_HYPERPARAMS,
@@ -47,7 +45,8 @@ from sb3_elue.baselines import (
     make_state_vec_env,
 )
 from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
-from sb3_elue.demo import ENV_ID as POINT_GOAL, POINT_GOAL_HYPERPARAMS
+from sb3_elue.demo import ENV_ID as POINT_GOAL
+from sb3_elue.demo import ORACLE_DEFAULT_HYPERPARAMS, ORACLE_POINT_GOAL_HYPERPARAMS, POINT_GOAL_HYPERPARAMS
 from sb3_elue.hyperparams import zoo_entry
 from sb3_elue.plots import new_figure, save_figure
 
@@ -79,7 +78,7 @@ def build_pearl(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAl
     if config == "defaults":
         hyperparams: dict[str, Any] = {}
     elif env_id == POINT_GOAL:
-        from sb3_elue.pearl import PEARL_POINT_GOAL_HYPERPARAMS
+        from sb3_elue.demo import PEARL_POINT_GOAL_HYPERPARAMS
 
         hyperparams = dict(PEARL_POINT_GOAL_HYPERPARAMS)
     else:

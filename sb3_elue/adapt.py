@@ -18,11 +18,10 @@ from collections.abc import Sequence
 from typing import Any
 
 import torch as th
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv
 
+from sb3_elue.common.adaptation import adaptation_csv_path
 from sb3_elue.common.save_util import saved_algorithm_name
-from sb3_elue.elue.adaptation import adaptation_csv_path, check_spaces
 from sb3_elue.elue.elue import ELUE
 from sb3_elue.envs import make_meta_vec_env
 from sb3_elue.pearl.pearl import PEARL
@@ -42,10 +41,7 @@ def load_for_adaptation(path: str, env: GymEnv, device: th.device | str = "auto"
     name = saved_algorithm_name(path)
     if name not in ADAPTABLE_ALGORITHMS:
         raise ValueError(f"{path} was saved by {name}; adaptation takes a model of {', '.join(ADAPTABLE_ALGORITHMS)}.")
-    data, _, _ = load_from_zip_file(path, device="cpu")
-    assert data is not None
-    check_spaces(data["observation_space"], data["action_space"], env)  # type: ignore[arg-type]
-    return ADAPTABLE_ALGORITHMS[name].load(path, env=env, device=device)
+    return ADAPTABLE_ALGORITHMS[name].load(path, env=env, device=device)  # other spaces: an error naming both
 
 
 def parse_env_kwargs(tokens: Sequence[str]) -> dict[str, Any]:

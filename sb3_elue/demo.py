@@ -1,6 +1,8 @@
 """The README's main job: meta-train ELUE on PointGoal, save, load, and meta-test on held-out tasks.
 
 python -m sb3_elue.demo [--timesteps N] [--seed S] [--out DIR]
+
+Also the PointGoal settings of every algorithm, which the tests and the benchmarks use, read from the zoo YAMLs.
 """
 
 import argparse
@@ -11,23 +13,30 @@ from typing import Any
 import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.baselines.oracle import oracle_hyperparams
 from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
+from sb3_elue.hyperparams import zoo_entry
 from sb3_elue.plots import plot_meta_test_episodes
 
 ENV_ID = "sb3_elue/PointGoal-v0"
 
-# Small networks and a short horizon (PEARL uses gamma 0.9 on its point robot) so that PointGoal is learnt in
-# minutes on 2 CPU cores; the tests use the same settings.
-POINT_GOAL_HYPERPARAMS: dict[str, Any] = dict(
-    learning_rate=1e-3,
-    learning_starts=800,
-    initial_embedding_steps=200,
-    gamma=0.9,
-    batch_size=128,
-    meta_batch_size=8,
-    max_context=20,
-    policy_kwargs=dict(net_arch=[64, 64], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64], representation_dim=16),
-)
+
+# The PointGoal settings of the demo, the tests and the benchmarks, read from their one home, the zoo YAMLs' PointGoal
+# entries: small networks and a short horizon (PEARL uses gamma 0.9 on its point robot), learnt in minutes on 2 CPU
+# cores. The Oracle (SB3's SAC) takes ELUE's RL settings.
+def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
+    """The constructor arguments of ``env_id``'s entry in the zoo's ``<algo>.yml``; an error when there is none."""
+    hyperparams, _ = zoo_entry(algo, env_id)
+    if not hyperparams:
+        raise FileNotFoundError(f"No {algo}.yml zoo config with an entry for {env_id} (sb3_elue.hyperparams.ZOO_CONFIGS).")
+    return hyperparams
+
+
+POINT_GOAL_HYPERPARAMS = zoo_hyperparams("elue", ENV_ID)
+PEARL_POINT_GOAL_HYPERPARAMS = zoo_hyperparams("pearl", ENV_ID)
+ORACLE_POINT_GOAL_HYPERPARAMS = oracle_hyperparams(POINT_GOAL_HYPERPARAMS)
+# Other families: the Oracle takes the RL settings of elue.yml's default (ML1) entry.
+ORACLE_DEFAULT_HYPERPARAMS = oracle_hyperparams(zoo_hyperparams("elue", "default"))
 
 
 def print_evaluation(title: str, evaluation: MetaEvaluation) -> None:

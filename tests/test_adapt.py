@@ -10,14 +10,17 @@ from gymnasium import spaces
 from stable_baselines3.common.logger import configure
 
 from sb3_elue import ELUE, MetaTaskEnv, make_meta_vec_env
-from sb3_elue.adapt import _parser, load_for_adaptation, main
+from sb3_elue.adapt import _parser, load_for_adaptation, main, parse_env_kwargs
+from sb3_elue.common.adaptation import get_adaptation_mode
 from sb3_elue.common.callbacks import MetaEvalCallback
-from sb3_elue.common.evaluation import MetaWorldAgent, evaluate_meta
-from sb3_elue.demo import ENV_ID, POINT_GOAL_HYPERPARAMS
-from sb3_elue.elue.adaptation import BELIEF_KEYS, ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, get_adaptation_mode
+from sb3_elue.common.evaluation import evaluate_meta
+from sb3_elue.common.networks import NETWORK_KEYS
+from sb3_elue.demo import POINT_GOAL_HYPERPARAMS
+from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy
+from sb3_elue.elue.metaworld_agent import MetaWorldAgent
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
 from sb3_elue.envs.point import PointGoalEnv, point_goal_tasks
-from tiny import TINY
+from tiny import ENV_ID, TINY
 
 # A fifth of the demo's meta-training (test_learning.py checks that the full one beats the prior belief): enough for
 # the belief to steer the policy and for fine-tuning to have something to improve.
@@ -30,14 +33,11 @@ ADAPT = dict(total_timesteps=120, learning_starts=40, batch_size=32, seed=0)
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A PointGoal model meta-trained once for the module (about 30 s on one thread), saved."""
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
     model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
     model.learn(TRAIN_STEPS)
     path = tmp_path_factory.mktemp("model") / "elue_point_goal.zip"
     model.save(path)
-    yield path
-    th.set_num_threads(previous)
+    return path
 
 
 @pytest.fixture
@@ -70,7 +70,7 @@ def test_each_mode_trains_what_it_should(trained, test_env, mode):
 
     prior = policy.empty_belief(1)[0]
     assert not th.allclose(policy.initial_belief, prior), "the belief was updated during the initial sampling"
-    for key in BELIEF_KEYS:
+    for key in NETWORK_KEYS:
         belief = policy.adapted_belief[key]
         assert belief.requires_grad == (mode == "belgrad")
         assert th.equal(belief.detach(), policy.initial_belief) == (mode != "belgrad"), key
@@ -113,6 +113,7 @@ def test_adaptation_is_logged_to_csv_and_returned(trained, test_env, tmp_path):
     assert rows[0]["adapt/q_loss"] == "" and float(rows[-1]["adapt/q_loss"]) > 0, "losses once gradient steps start"
 
 
+@pytest.mark.slow
 def test_nobelgrad_improves_on_the_test_task(trained, test_env):
     """Fine-tuning on the task's own data beats the fixed policy of inference (same task, same initial sampling)."""
     returns = {}
@@ -135,6 +136,7 @@ def online_minus_prior(model: ELUE, env) -> float:
     return float(np.abs(online.returns - prior.returns).mean())
 
 
+@pytest.mark.slow
 def test_evaluate_meta_shapes_and_training_makes_the_belief_matter(trained, test_env):
     untrained = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
     before = online_minus_prior(untrained, test_env)
@@ -211,7 +213,7 @@ def test_adapt_cli_help_explains_every_flag(capsys):
 
 
 def test_unknown_mode_lists_the_valid_ones(trained, test_env):
-    assert get_adaptation_mode("BelGrad").name == "belgrad", "the paper's spelling"
+    assert get_adaptation_mode("BelGrad", ELUE.adaptation_modes).name == "belgrad", "the paper's spelling"
     model = ELUE.load(trained, env=test_env)
     with pytest.raises(ValueError, match=r"Unknown adaptation mode 'maml'.*'inference'.*'nobelgrad'.*'belgrad'"):
         model.adapt(test_env, 40, mode="maml")
@@ -248,13 +250,9 @@ def test_train_split_warns_and_adapting_twice_is_refused(trained):
         model.adapt(train_env, 20, mode="inference")
 
 
-@pytest.mark.parametrize("algo", ["ELUE", "PEARL"])
-def test_adapt_cli_takes_any_saved_model_trained_on_several_envs(tmp_path, algo):
-    from sb3_elue import PEARL
-    from tiny import PEARL_TINY, TINY
-
-    cls, policy, tiny = {"ELUE": (ELUE, "BeliefPolicy", TINY), "PEARL": (PEARL, "PEARLPolicy", PEARL_TINY)}[algo]
-    model = cls(policy, make_meta_vec_env(ENV_ID, n_envs=2, seed=0), seed=0, **tiny)
+def test_adapt_cli_takes_any_saved_model_trained_on_several_envs(tmp_path, algorithm):
+    cls, algo = algorithm.cls, algorithm.name
+    model = algorithm.model(n_envs=2)
     model.learn(100)
     model.save(tmp_path / "model.zip")
     common = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--timesteps", "80", "--out", str(tmp_path)]
@@ -287,8 +285,6 @@ def test_a_training_mode_within_the_initial_sampling_warns_and_is_named_inferenc
 
 
 def test_env_kwargs_take_the_zoo_syntax_and_json():
-    from sb3_elue.adapt import parse_env_kwargs
-
     zoo_style = parse_env_kwargs(["max_episode_steps:15", "goal_radius:0.5", "name:'a:b'"])
     assert zoo_style == {"max_episode_steps": 15, "goal_radius": 0.5, "name": "a:b"}
     assert parse_env_kwargs(['{"max_episode_steps": 15}']) == {"max_episode_steps": 15}

@@ -8,7 +8,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
-import torch as th
 import yaml
 from gymnasium import spaces
 from rl_zoo3.utils import get_wrapper_class
@@ -18,7 +17,6 @@ from stable_baselines3 import SAC
 import sb3_elue
 from sb3_elue import MetaTaskEnv, make_meta_vec_env
 from sb3_elue.baselines import (
-    ORACLE_POINT_GOAL_HYPERPARAMS,
     RL2_POINT_GOAL_HYPERPARAMS,
     RL2_POINT_GOAL_N_ENVS,
     TASK_VECTORS,
@@ -29,23 +27,17 @@ from sb3_elue.baselines import (
     make_rl2_vec_env,
 )
 from sb3_elue.common.evaluation import evaluate_meta
+from sb3_elue.demo import ORACLE_POINT_GOAL_HYPERPARAMS
 from sb3_elue.envs.metaworld import MetaWorldEnv
 from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEnv
 from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
 from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
-ENV_ID = "sb3_elue/PointGoal-v0"
+from tiny import ENV_ID
+
 ROOT = Path(__file__).resolve().parents[1]
 N_TEST_TASKS = 10
-
-
-@pytest.fixture(autouse=True)
-def one_thread():
-    threads = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(threads)
 
 
 def test_trial_env_observation_layout_and_trial_is_one_episode():
@@ -144,6 +136,7 @@ class _ZeroAgent:
         return np.zeros((1, 2), dtype=np.float32), state
 
 
+@pytest.mark.slow
 def test_rl2_learns_saves_loads_predicts(tmp_path):
     test_env = make_rl2_vec_env(ENV_ID, n_envs=1, split="test", seed=1)
     model = RecurrentPPO("MlpLstmPolicy", make_rl2_vec_env(ENV_ID, seed=0), seed=0, **RL2_POINT_GOAL_HYPERPARAMS)
@@ -165,6 +158,7 @@ def test_rl2_learns_saves_loads_predicts(tmp_path):
     np.testing.assert_allclose(evaluate_trials(loaded, test_env, 2).returns, trained.returns[:2])
 
 
+@pytest.mark.slow
 def test_oracle_learns_saves_loads_predicts(tmp_path):
     test_env = make_oracle_vec_env(ENV_ID, split="test", seed=1)
     model = SAC("MlpPolicy", make_oracle_vec_env(ENV_ID, seed=0), seed=0, **ORACLE_POINT_GOAL_HYPERPARAMS)
@@ -194,6 +188,7 @@ def test_rl2_zoo_config_matches_the_defaults():
     assert entry["env_kwargs"]["episodes_per_task"] == make_rl2_vec_env(ENV_ID, n_envs=1).envs[0].unwrapped.episodes_per_task
 
 
+@pytest.mark.slow
 def test_sample_efficiency_benchmark_end_to_end(tmp_path):
     algos = ["elue", "nobelupdate", "oracle", "sac", "rl2", *(["pearl"] if hasattr(sb3_elue, "PEARL") else [])]
     command = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--env", ENV_ID, "--algos", *algos]

@@ -12,9 +12,8 @@ import torch as th
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
 from sb3_elue.elue.embedding import embedding_loss
-from tiny import TINY
+from tiny import ENV_ID, TINY
 
-ENV_ID = "sb3_elue/PointGoal-v0"
 ROOT = Path(__file__).resolve().parents[1]
 
 # The behavioural check's embedding: TINY's RL networks, the demo's encoder and decoders and context. With TINY's
@@ -116,6 +115,7 @@ def train_embedding_on_rewards(model: ELUE, steps: int) -> None:
         model.embedding.optimizer.step()
 
 
+@pytest.mark.slow
 def test_trained_embedding_carries_the_task():
     model = collected_model(800, **EMBEDDING)
     untrained = belief_diagnostics(model, seed=0)

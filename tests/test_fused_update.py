@@ -1,5 +1,5 @@
 """The fused update (twin Q as one batched ensemble, fused Adam) computes what the plain formulation computes: same
-losses, gradients and updated parameters on a fixed batch, to float tolerance."""
+losses, gradients and updated parameters (the Q networks' too) on a fixed batch, to float tolerance."""
 
 import numpy as np
 import pytest
@@ -7,11 +7,10 @@ import torch as th
 from torch import nn
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.common.networks import EnsembleLinear
 from sb3_elue.common.train_logs import new_train_logs
-from sb3_elue.elue.policies import EnsembleLinear, NetworkBeliefs
-from tiny import TINY
-
-ENV_ID = "sb3_elue/PointGoal-v0"
+from sb3_elue.elue.policies import NetworkBeliefs
+from tiny import ENV_ID, TINY
 
 
 class NoiseStream:
@@ -52,19 +51,23 @@ def copy_plain_into_fused(plain: ELUE, fused: ELUE) -> None:
                 layer.bias[i, 0].copy_(linear.bias)
 
 
-def q_gradients(model: ELUE) -> list[th.Tensor]:
-    """Gradients of the Q networks as [member, ...] in nn.Linear's layout (weight [out, in], bias [out])."""
+def q_tensors(model: ELUE, grad: bool) -> list[th.Tensor]:
+    """The Q networks' parameters (or gradients) as [member, ...] in nn.Linear's layout (weight [out, in], bias [out])."""
+
+    def of(tensor: th.Tensor) -> th.Tensor:
+        return tensor.grad if grad else tensor.detach()
+
     if isinstance(model.critic.q_nets, nn.ModuleList):
         per_member = [[m for m in q.modules() if isinstance(m, nn.Linear)] for q in model.critic.q_nets]
         return [
-            th.stack([getattr(layers[k], name).grad for layers in per_member])
+            th.stack([of(getattr(layers[k], name)) for layers in per_member])
             for k in range(len(per_member[0]))
             for name in ("weight", "bias")
         ]
-    grads = []
+    tensors = []
     for layer in (m for m in model.critic.q_nets.modules() if isinstance(m, EnsembleLinear)):
-        grads += [layer.weight.grad.transpose(1, 2), layer.bias.grad[:, 0]]
-    return grads
+        tensors += [of(layer.weight).transpose(1, 2), of(layer.bias)[:, 0]]
+    return tensors
 
 
 def other_gradients(model: ELUE) -> dict[str, th.Tensor]:
@@ -78,7 +81,8 @@ def other_gradients(model: ELUE) -> dict[str, th.Tensor]:
 @pytest.mark.parametrize("ent_coef", [None, 0.1], ids=["bottleneck", "sac-entropy"])
 def test_fused_update_equals_plain_update(monkeypatch, ent_coef):
     plain, fused = model(False, ent_coef), model(True, ent_coef)
-    plain.learn(TINY["learning_starts"])  # data only: no gradient step before learning_starts
+    with pytest.warns(UserWarning, match="no gradient step"):
+        plain.learn(TINY["learning_starts"])  # data only: no gradient step before learning_starts
     copy_plain_into_fused(plain, fused)
     np.random.seed(0)
     batch = plain.replay_buffer.sample_tasks(plain.replay_buffer.task_ids()[:2], 16)
@@ -93,8 +97,10 @@ def test_fused_update_equals_plain_update(monkeypatch, ent_coef):
         logs = new_train_logs()
         algo.update_networks(flat, beliefs, logs)
         monkeypatch.undo()
-        results.append((logs, q_gradients(algo), other_gradients(algo), algo.policy.state_dict()))
-    (plain_logs, plain_q, plain_other, plain_params), (fused_logs, fused_q, fused_other, fused_params) = results
+        q_grads, q_params = q_tensors(algo, grad=True), q_tensors(algo, grad=False)
+        results.append((logs, q_grads, other_gradients(algo), algo.policy.state_dict(), q_params))
+    plain_logs, plain_q, plain_other, plain_params, plain_q_params = results[0]
+    fused_logs, fused_q, fused_other, fused_params, fused_q_params = results[1]
 
     assert plain_logs.keys() == fused_logs.keys()
     for key in plain_logs:
@@ -104,6 +110,9 @@ def test_fused_update_equals_plain_update(monkeypatch, ent_coef):
     assert plain_other.keys() == fused_other.keys()
     for name in plain_other:
         th.testing.assert_close(fused_other[name], plain_other[name], atol=1e-6, rtol=1e-5, msg=name)
+    # after the Adam step: the fused kernel and the per-parameter loop give the same update, the ensemble's included
     for name in (n for n in plain_params if not n.startswith("critic.q_nets.")):
-        # after the Adam step: the fused kernel and the per-parameter loop give the same update
         th.testing.assert_close(fused_params[name], plain_params[name], atol=1e-6, rtol=1e-5, msg=name)
+    assert len(plain_q_params) == len(fused_q_params) > 0
+    for plain_param, fused_param in zip(plain_q_params, fused_q_params, strict=True):
+        th.testing.assert_close(fused_param, plain_param, atol=1e-6, rtol=1e-5)

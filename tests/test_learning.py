@@ -5,7 +5,6 @@ same model with its belief held at the prior (the paper's NoBelUpdate). Every tr
 """
 
 import pytest
-import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.evaluation import evaluate_meta
@@ -18,14 +17,6 @@ ROTATION_ID = "sb3_elue/PointRotation-v0"
 ROTATION_STEPS = 5_000
 ROTATION_TEST_TASKS = 24
 EVAL_SEED = 2000
-
-
-@pytest.fixture(scope="module")
-def threads():
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield
-    th.set_num_threads(previous)
 
 
 def first_episode_returns(model: ELUE, env_id: str, n_tasks: int) -> tuple[float, float]:
@@ -53,7 +44,7 @@ def train_and_score(
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_meta_training_beats_untrained_and_prior_belief(threads):
+def test_meta_training_beats_untrained_and_prior_belief():
     (untrained, online, prior), report = train_and_score(ENV_ID, TRAIN_STEPS, N_TEST_TASKS, POINT_GOAL_HYPERPARAMS, {})
     assert online > untrained + 3.0, report
     assert online > prior + 1.0, report
@@ -61,7 +52,7 @@ def test_meta_training_beats_untrained_and_prior_belief(threads):
 
 @pytest.mark.slow
 @pytest.mark.timeout(300)
-def test_belief_learns_the_dynamics_on_point_rotation(threads):
+def test_belief_learns_the_dynamics_on_point_rotation():
     """The task shows only in (s, a, s'): the belief must come from the next-state half of the embedding."""
     hyperparams, env_kwargs = zoo_entry("elue", ROTATION_ID)
     (untrained, online, prior), report = train_and_score(

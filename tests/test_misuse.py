@@ -4,22 +4,10 @@ that take no gradient step. One list of checks, run for every meta-RL algorithm.
 import warnings
 
 import pytest
-import torch as th
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-from sb3_elue import ELUE, PEARL, MetaEvalCallback, make_meta_vec_env
-from tiny import PEARL_TINY, TINY
-
-ENV_ID = "sb3_elue/PointGoal-v0"
-ALGORITHMS = {"ELUE": (ELUE, "BeliefPolicy", TINY), "PEARL": (PEARL, "PEARLPolicy", PEARL_TINY)}
-
-
-@pytest.fixture(params=list(ALGORITHMS))
-def algorithm(request):
-    previous = th.get_num_threads()
-    th.set_num_threads(1)
-    yield ALGORITHMS[request.param]
-    th.set_num_threads(previous)
+from sb3_elue import MetaEvalCallback, make_meta_vec_env
+from tiny import ENV_ID
 
 
 def env():
@@ -34,27 +22,25 @@ def env():
     ],
 )
 def test_wrappers_that_break_the_belief_are_refused(algorithm, tmp_path, wrap, name):
-    cls, policy, tiny = algorithm
     with pytest.raises(ValueError, match=f"wrapped in {name}.*remove the {name} wrapper"):
-        cls(policy, wrap(env()), **tiny)
-    model = cls(policy, env(), **tiny)
+        algorithm.model(wrap(env()))
+    model = algorithm.model(env())
     with pytest.raises(ValueError, match=f"wrapped in {name}"):
         model.set_env(wrap(env()))
     model.save(tmp_path / "model.zip")
     with pytest.raises(ValueError, match=f"wrapped in {name}"):
-        cls.load(tmp_path / "model.zip", env=wrap(env()))
+        algorithm.cls.load(tmp_path / "model.zip", env=wrap(env()))
 
 
 @pytest.mark.parametrize("name", ["MlpPolicy", "MultiInputPolicy"])
 def test_sb3_policy_names_point_to_the_algorithms_policy(algorithm, name):
-    cls, policy, tiny = algorithm
+    cls, policy = algorithm.cls, algorithm.policy
     with pytest.raises(ValueError, match=f"Unknown policy '{name}' for {cls.__name__}.*does not apply.*'{policy}'"):
-        cls(name, env(), **tiny)
+        cls(name, env(), **algorithm.settings)
 
 
 def test_a_budget_within_learning_starts_warns(algorithm):
-    cls, policy, tiny = algorithm
-    model = cls(policy, env(), **{**tiny, "learning_starts": 50})
+    model = algorithm.model(learning_starts=50)
     with pytest.warns(UserWarning, match="learn\\(\\) ends at 40 env steps but learning_starts is 50: no gradient step"):
         model.learn(40)
     assert model._n_updates == 0

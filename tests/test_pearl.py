@@ -1,5 +1,5 @@
-"""PEARL, the baseline: learns PointGoal, honours the SB3 contract (predict, save/load, evaluation), PEARL's posterior
-and collection rules, the recent-data buffer, PEARLOrg / PEARLGrad meta-test adaptation and its RL Zoo entry."""
+"""PEARL, the baseline, beyond the SB3 contract (tests/test_contract.py): it learns PointGoal, PEARL's posterior and
+collection rules, the recent-data buffer, PEARLOrg / PEARLGrad meta-test adaptation and its RL Zoo entry."""
 
 import inspect
 from pathlib import Path
@@ -11,35 +11,18 @@ import pytest
 import torch as th
 import yaml
 from rl_zoo3.utils import ALGOS
-from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_elue import PEARL, MultiTaskReplayBuffer, PEARLPolicy, make_meta_vec_env
+from sb3_elue import PEARL, PEARLPolicy, make_meta_vec_env
 from sb3_elue.common.evaluation import evaluate_meta
-from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
-from sb3_elue.pearl import PEARL_POINT_GOAL_HYPERPARAMS
-from sb3_elue.pearl.adaptation import PEARL_ADAPTATION_MODES
+from sb3_elue.demo import PEARL_POINT_GOAL_HYPERPARAMS
+from sb3_elue.hyperparams import ZOO_CONFIGS
 from sb3_elue.pearl.buffers import PEARLReplayBuffer
 from sb3_elue.zoo import convert_pearl_params, register, sample_pearl_params
-from tiny import PEARL_TINY
+from tiny import ENV_ID, PEARL_TINY
 
-ENV_ID = "sb3_elue/PointGoal-v0"
-CONFIG = Path(__file__).resolve().parents[1] / "zoo_configs" / "pearl.yml"
 ZOO_KEYS = {"n_timesteps", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "frame_stack", "callback"}
 LEARNING_STEPS = 6000
 N_TEST_TASKS = 10
-
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    previous = th.get_num_threads()
-    th.set_num_threads(1)  # these networks are too small for two threads to pay off
-    yield
-    th.set_num_threads(previous)
-
-
-def tiny_model(env=None, **kwargs) -> PEARL:
-    env = env if env is not None else make_meta_vec_env(ENV_ID, n_envs=1, seed=0)
-    return PEARL("PEARLPolicy", env, seed=0, **{**PEARL_TINY, **kwargs})
 
 
 def flat(module: th.nn.Module) -> th.Tensor:
@@ -47,14 +30,15 @@ def flat(module: th.nn.Module) -> th.Tensor:
 
 
 @pytest.fixture(scope="module")
-def trained_tiny(tmp_path_factory) -> Path:
-    model = tiny_model()
+def trained_tiny(tmp_path_factory, tiny_pearl) -> Path:
+    model = tiny_pearl()
     model.learn(200)
     path = tmp_path_factory.mktemp("pearl") / "pearl_tiny.zip"
     model.save(path)
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(120)
 def test_learns_point_goal():
     """Trained PEARL beats its untrained self on held-out tasks, in the prior episode and in the posterior one."""
@@ -68,9 +52,9 @@ def test_learns_point_goal():
     assert trained.mean[1] > untrained.mean[1] + 3.0, report
 
 
-def test_posterior_online_sums_equal_the_product_of_gaussians():
+def test_posterior_online_sums_equal_the_product_of_gaussians(tiny_pearl):
     """Running sums in predict's state give the product of the per-transition factors, the prior when empty."""
-    encoder = tiny_model().policy.encoder
+    encoder = tiny_pearl().policy.encoder
     transitions = th.randn(1, 7, 2 * 2 + 2 + 1)
     with th.no_grad():
         mu_raw, raw_variance = encoder.net(transitions).chunk(2, dim=-1)
@@ -88,22 +72,20 @@ def test_posterior_online_sums_equal_the_product_of_gaussians():
     th.testing.assert_close(empty[1], th.ones(1, 3))
 
 
-def test_predict_one_and_several_envs():
-    model = tiny_model()
-    env = gym.make(ENV_ID, split="test", seed=1)
-    obs, _ = env.reset()
-    action, state = model.predict(obs)
-    assert action.shape == env.action_space.shape and env.action_space.contains(action.astype(np.float32))
+def test_predict_state_is_the_posterior_sums_and_z(tiny_pearl):
+    model = tiny_pearl()
+    obs, _ = gym.make(ENV_ID, split="test", seed=1).reset()
+    _, state = model.predict(obs)
     assert len(state) == 4 and state[2].shape == (1, 1) and state[2][0, 0] == 0.0  # new task: empty context
     vec = make_meta_vec_env(ENV_ID, n_envs=4, seed=0)
-    actions, states = model.predict(vec.reset(), episode_start=np.ones(4, dtype=bool), deterministic=True)
-    assert actions.shape == (4, 2) and [s.shape for s in states] == [(4, 3), (4, 3), (4, 1), (4, 3)]
+    _, states = model.predict(vec.reset(), episode_start=np.ones(4, dtype=bool), deterministic=True)
+    assert [s.shape for s in states] == [(4, 3), (4, 3), (4, 1), (4, 3)]
     np.testing.assert_array_equal(states[3], 0.0)  # deterministic z from the prior: its mean
 
 
-def test_z_is_drawn_at_episode_starts_and_held_within_episodes():
+def test_z_is_drawn_at_episode_starts_and_held_within_episodes(tiny_pearl):
     """Context accumulates over the trial and resets on a new task; z changes only where an episode starts."""
-    model = tiny_model()
+    model = tiny_pearl()
     vec = make_meta_vec_env(ENV_ID, n_envs=1, seed=0, episodes_per_task=2)
     obs, state, episode_start = vec.reset(), None, np.array([True])
     counts, zs = [], []
@@ -117,8 +99,8 @@ def test_z_is_drawn_at_episode_starts_and_held_within_episodes():
     assert changes == [20, 40], "z is drawn at each episode start (the second episode's from the posterior)"
 
 
-def test_learn_passes_episode_starts_and_fills_both_buffers():
-    model = tiny_model(context_buffer_size=15)
+def test_learn_passes_episode_starts_and_fills_both_buffers(tiny_pearl):
+    model = tiny_pearl(context_buffer_size=15)
     calls = []
     predict = model.policy.predict
 
@@ -136,32 +118,13 @@ def test_learn_passes_episode_starts_and_fills_both_buffers():
     assert all(buffer.context_buffer.task_size(t) == min(15, buffer.task_size(t)) for t in buffer.task_ids())
 
 
-def test_save_load_round_trip(trained_tiny, tmp_path):
-    model = PEARL.load(trained_tiny)
-    obs = make_meta_vec_env(ENV_ID, n_envs=1, seed=3).reset()
-    obs[TRANSITION_KEY][:] = 0.3
-    obs[NEW_TASK_KEY][:] = 0.0
-    state = tuple(np.full(shape, 0.5, dtype=np.float32) for shape in [(1, 3), (1, 3), (1, 1), (1, 3)])
-    actions, new_state = model.predict(obs, state=state, episode_start=np.array([True]), deterministic=True)
-    model.save(tmp_path / "again")
-    loaded = PEARL.load(tmp_path / "again", env=make_meta_vec_env(ENV_ID, n_envs=2, seed=0))
-    assert loaded.n_envs == 2 and loaded.context_size == PEARL_TINY["context_size"]
-    loaded_actions, loaded_state = loaded.predict(obs, state=state, episode_start=np.array([True]), deterministic=True)
-    np.testing.assert_array_equal(loaded_actions, actions)
-    for value, loaded_value in zip(new_state, loaded_state, strict=True):
-        np.testing.assert_array_equal(value, loaded_value)
-    for name in ("actor", "critic", "encoder"):
-        assert len(getattr(loaded, name).optimizer.state_dict()["state"]) > 0, name
-    loaded.learn(50, reset_num_timesteps=False)
-    assert loaded.num_timesteps == model.num_timesteps + 50
+def test_save_load_keeps_the_context_settings(trained_tiny):
+    loaded = PEARL.load(trained_tiny, env=make_meta_vec_env(ENV_ID, n_envs=2, seed=0))
+    assert loaded.context_size == PEARL_TINY["context_size"]
+    assert loaded.replay_buffer_kwargs["context_buffer_size"] == PEARL_TINY["context_buffer_size"]
 
 
-def test_sb3_evaluate_policy():
-    mean, _ = evaluate_policy(tiny_model(), make_meta_vec_env(ENV_ID, split="test", seed=1), n_eval_episodes=2)
-    assert -50.0 < mean < 0.0  # 20 steps of -distance: at most 1 + 0.1 * sqrt(2) * t from a goal on the unit circle
-
-
-@pytest.mark.parametrize("mode", list(PEARL_ADAPTATION_MODES))
+@pytest.mark.parametrize("mode", list(PEARL.adaptation_modes))
 def test_adapt_modes(trained_tiny, mode):
     test_env = make_meta_vec_env(ENV_ID, split="test", seed=1)
     model = PEARL.load(trained_tiny, env=test_env)
@@ -182,19 +145,10 @@ def test_unknown_adapt_mode_lists_the_valid_ones(trained_tiny):
         model.adapt(make_meta_vec_env(ENV_ID, split="test", seed=1), total_timesteps=10, mode="belgrad")
 
 
-def test_non_meta_env_gives_a_clear_error():
-    with pytest.raises(ValueError, match="meta env"):
-        PEARL("PEARLPolicy", "Pendulum-v1")
-    with pytest.raises(TypeError, match="PEARLReplayBuffer"):
-        tiny_model(replay_buffer_class=MultiTaskReplayBuffer)
-    with pytest.raises(ValueError, match="Dict observation of a MetaTaskEnv"):
-        tiny_model().predict(np.zeros(2, dtype=np.float32))
-
-
 def test_zoo_config_and_search_space():
     register()
     assert ALGOS["pearl"] is PEARL
-    with open(CONFIG) as file:
+    with open(ZOO_CONFIGS / "pearl.yml") as file:
         config = yaml.safe_load(file)  # as the zoo reads it
     assert {"default", ENV_ID, "sb3_elue/ML1-pick-place-v3"} <= set(config)
     for env_id, hyperparams in config.items():
@@ -202,10 +156,6 @@ def test_zoo_config_and_search_space():
         assert not set(hyperparams) - ZOO_KEYS - set(inspect.signature(PEARL).parameters), env_id
         assert not set(eval(hyperparams["policy_kwargs"])) - set(inspect.signature(PEARLPolicy).parameters), env_id
         assert hyperparams["batch_size"] % hyperparams["meta_batch_size"] == 0, env_id
-    point_goal = {k: v for k, v in config[ENV_ID].items() if k not in ZOO_KEYS | {"policy"}}
-    point_goal["policy_kwargs"] = eval(point_goal["policy_kwargs"])
-    defaults = {name: p.default for name, p in inspect.signature(PEARL).parameters.items()}
-    assert point_goal == {**{k: defaults[k] for k in point_goal}, **PEARL_POINT_GOAL_HYPERPARAMS}
 
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     for _ in range(10):

@@ -26,9 +26,8 @@ from sb3_elue import ELUE, MultiTaskReplayBuffer, make_meta_vec_env
 from sb3_elue.common.save_util import METADATA_NAME, get_rng_state
 from sb3_elue.envs import MetaTaskEnv
 from sb3_elue.envs.point import PointGoalEnv
-from tiny import TINY
+from tiny import ENV_ID, TINY
 
-ENV_ID = "sb3_elue/PointGoal-v0"
 N_ENVS = 2
 STOP, MORE = 100, 60  # the run is checkpointed (or stopped) after STOP steps, then goes on for MORE
 TESTS = pathlib.Path(__file__).parent
@@ -36,10 +35,6 @@ TESTS = pathlib.Path(__file__).parent
 
 def make_env(n_envs: int = N_ENVS):
     return make_meta_vec_env(ENV_ID, n_envs=n_envs, seed=0)
-
-
-def tiny_model(n_envs: int = N_ENVS, **kwargs) -> ELUE:
-    return ELUE("BeliefPolicy", make_env(n_envs), seed=0, **{**TINY, **kwargs})
 
 
 class Recorder(KVWriter):
@@ -111,20 +106,20 @@ def assert_same_buffer(first: MultiTaskReplayBuffer, second: MultiTaskReplayBuff
 
 # ------------------------------------------------------------------------------------------- resume and determinism
 @pytest.fixture(scope="module")
-def uninterrupted(tmp_path_factory):
+def uninterrupted(tmp_path_factory, tiny_elue):
     """A run of STOP + MORE steps that writes a checkpoint (model and replay buffer) at step STOP."""
     folder = tmp_path_factory.mktemp("checkpoints")
-    model = tiny_model()
+    model = tiny_elue(n_envs=N_ENVS)
     rows = recorded(model)
     checkpoint = CheckpointCallback(STOP // N_ENVS, str(folder), name_prefix="elue", save_replay_buffer=True)
     model.learn(STOP + MORE, callback=checkpoint, log_interval=1)
     return model, rows, folder
 
 
-def test_same_seed_same_learning_curve_parameters_and_buffers(uninterrupted):
+def test_same_seed_same_learning_curve_parameters_and_buffers(uninterrupted, tiny_elue):
     # The other run wrote checkpoints: saving draws no random number, so it leaves the run unchanged too.
     first, first_rows, _ = uninterrupted
-    second = tiny_model()
+    second = tiny_elue(n_envs=N_ENVS)
     second_rows = recorded(second)
     second.learn(STOP + MORE, log_interval=1)
     assert len(first_rows) > 3 and any("train/q_loss" in row for row in first_rows)
@@ -133,13 +128,13 @@ def test_same_seed_same_learning_curve_parameters_and_buffers(uninterrupted):
     assert_same_buffer(first.replay_buffer, second.replay_buffer)
 
 
-def test_checkpoint_resumes_the_run_exactly(uninterrupted):
+def test_checkpoint_resumes_the_run_exactly(uninterrupted, tiny_elue):
     """
     The env cannot be saved, so a resumed run starts new episodes (SB3 resets the env on load): it is compared with
     the same run stopped at the checkpoint's step and continued on a new env of the same seed, in one process.
     """
     original, _, folder = uninterrupted
-    stopped = tiny_model()
+    stopped = tiny_elue(n_envs=N_ENVS)
     stopped.learn(STOP + MORE, callback=StopAt(STOP))
     with global_rng_kept():  # for the stopped run, which goes on below
         resumed = ELUE.load(folder / f"elue_{STOP}_steps.zip", env=make_env())
@@ -177,11 +172,11 @@ def test_load_restores_the_saved_rng_states_unless_given_a_new_seed(saved):
     assert th.equal(reseeded, th.get_rng_state())
 
 
-def test_a_loaded_buffer_continues_with_another_number_of_envs(tmp_path):
-    model = tiny_model(n_envs=2, learning_starts=10**6)
+def test_a_loaded_buffer_continues_with_another_number_of_envs(tmp_path, tiny_elue):
+    model = tiny_elue(n_envs=2, learning_starts=10**6)
     model.learn(20)
     model.save_replay_buffer(tmp_path / "buffer")
-    other = tiny_model(n_envs=3, learning_starts=10**6)
+    other = tiny_elue(n_envs=3, learning_starts=10**6)
     other.load_replay_buffer(tmp_path / "buffer")
     other.learn(9)
     assert other.replay_buffer.size() == 29
@@ -228,8 +223,9 @@ for version in (1, 2, 3):  # version 3 is interrupted
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("what", ["model", "replay_buffer"])
-def test_sigkill_during_a_save_leaves_the_previous_complete_file(tmp_path, what):
+def test_sigkill_during_a_save_leaves_the_previous_complete_file(tmp_path, what, tiny_elue):
     child = subprocess.Popen(
         [sys.executable, "-c", CHILD, what, str(tmp_path), str(TESTS)], env={**os.environ, "OMP_NUM_THREADS": "1"}
     )
@@ -247,7 +243,7 @@ def test_sigkill_during_a_save_leaves_the_previous_complete_file(tmp_path, what)
     if what == "model":
         assert ELUE.load(tmp_path / "model.zip").num_timesteps == 2, "the target is the last complete version"
     else:
-        model = tiny_model(n_envs=1)
+        model = tiny_elue()
         model.load_replay_buffer(tmp_path / "buffer.pkl")
         assert model.replay_buffer.size() == 2, "the target is the last complete version"
     leftovers = list(tmp_path.glob(".*.tmp"))
@@ -264,9 +260,9 @@ def test_sigkill_during_a_save_leaves_the_previous_complete_file(tmp_path, what)
 
 # ------------------------------------------------------------------------------------------------------- bad files
 @pytest.fixture(scope="module")
-def saved(tmp_path_factory) -> pathlib.Path:
+def saved(tmp_path_factory, tiny_elue) -> pathlib.Path:
     path = tmp_path_factory.mktemp("saved") / "elue.zip"
-    model = tiny_model(n_envs=1)
+    model = tiny_elue()
     th.rand(3), np.random.rand(3)  # the RNGs move on after seeding, as in training
     model.save(path)
     return path
@@ -322,9 +318,9 @@ def test_zip_of_another_algorithm_or_a_newer_version_is_refused(saved, tmp_path)
     assert isinstance(ELUE.load(tmp_path / "older.zip"), ELUE)
 
 
-def test_replay_buffer_of_another_class_is_refused(tmp_path):
+def test_replay_buffer_of_another_class_is_refused(tmp_path, tiny_elue):
     SAC("MlpPolicy", "Pendulum-v1", buffer_size=100).save_replay_buffer(tmp_path / "sac_buffer")
-    model = tiny_model(n_envs=1)
+    model = tiny_elue()
     with pytest.raises(TypeError, match="holds a ReplayBuffer, but ELUE needs a MultiTaskReplayBuffer"):
         model.load_replay_buffer(tmp_path / "sac_buffer")
     assert isinstance(model.replay_buffer, MultiTaskReplayBuffer)
@@ -359,9 +355,9 @@ class _NoTaskIdEnv(gym.Env):
         return *self.meta.step(action)[:4], {}
 
 
-def test_bad_input_says_what_is_wrong_and_what_to_do(saved):
+def test_bad_input_says_what_is_wrong_and_what_to_do(saved, tiny_elue):
     with pytest.raises(ValueError, match=r"buffer_size \(4\) is the capacity of each task's ring.*at least 8"):
-        tiny_model(buffer_size=4)
+        tiny_elue(n_envs=N_ENVS, buffer_size=4)
     with pytest.raises(ValueError, match=r"buffer_size \(4\).*at least 8"):
         ELUE.load(saved, buffer_size=4)
     inner = _NonFiniteEnv()

@@ -104,14 +104,6 @@ def test_config_entries(config):
     assert paper_values("sb3_elue/ML10") == (40, 0.1, 128, 15)
 
 
-def test_point_goal_entry_is_the_demo_setting(config):
-    """The YAML's PointGoal entry is demo.POINT_GOAL_HYPERPARAMS with ELUE's defaults for every other argument."""
-    hyperparams = {k: v for k, v in config[ENV_ID].items() if k not in ZOO_KEYS | {"policy"}}
-    hyperparams["policy_kwargs"] = eval(hyperparams["policy_kwargs"])
-    defaults = {name: p.default for name, p in inspect.signature(ELUE).parameters.items()}
-    assert hyperparams == {**{k: defaults[k] for k in hyperparams}, **POINT_GOAL_HYPERPARAMS}
-
-
 def test_search_space_is_consistent_and_reproducible():
     """Sampled batches are whole meta-batches, and the zoo's converter rebuilds a trial's arguments from its params."""
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))

@@ -2,14 +2,13 @@
 
 from sb3_elue.baselines.evaluation import evaluate_trials
 from sb3_elue.baselines.oracle import (
-    ORACLE_DEFAULT_HYPERPARAMS,
-    ORACLE_POINT_GOAL_HYPERPARAMS,
     TASK_VECTORS,
     StateObservedEnv,
     TaskObservedEnv,
     TaskVector,
     make_oracle_vec_env,
     make_state_vec_env,
+    oracle_hyperparams,
 )
 from sb3_elue.baselines.rl2 import (
     RL2_DEFAULT_HYPERPARAMS,
@@ -22,8 +21,6 @@ from sb3_elue.baselines.rl2 import (
 from sb3_elue.baselines.vec_env import make_wrapped_vec_env
 
 __all__ = [
-    "ORACLE_DEFAULT_HYPERPARAMS",
-    "ORACLE_POINT_GOAL_HYPERPARAMS",
     "RL2_DEFAULT_HYPERPARAMS",
     "RL2_DEFAULT_N_ENVS",
     "RL2_POINT_GOAL_HYPERPARAMS",
@@ -38,4 +35,5 @@ __all__ = [
     "make_rl2_vec_env",
     "make_state_vec_env",
     "make_wrapped_vec_env",
+    "oracle_hyperparams",
 ]

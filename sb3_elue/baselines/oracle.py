@@ -2,8 +2,10 @@
 The Oracle: SB3's SAC with the task observed, the upper reference of the benchmarks.
 
     from stable_baselines3 import SAC
+    from sb3_elue.hyperparams import zoo_entry
     env = make_oracle_vec_env("sb3_elue/PointGoal-v0", seed=0)
-    model = SAC("MlpPolicy", env, seed=0, **ORACLE_POINT_GOAL_HYPERPARAMS).learn(5_000)
+    hyperparams = oracle_hyperparams(zoo_entry("elue", "sb3_elue/PointGoal-v0")[0])  # ELUE's RL settings
+    model = SAC("MlpPolicy", env, seed=0, **hyperparams).learn(5_000)
 
 Each family says explicitly what its task vector is (``TASK_VECTORS``): the goal for PointGoal, (cos, sin) of the
 angle for PointRotation, the target velocity for HalfCheetahVel, the direction for AntFwdBack (+1 / -1) and
@@ -30,23 +32,22 @@ from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
 from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
-# Same scale as ELUE's sb3_elue.demo.POINT_GOAL_HYPERPARAMS (lr, gamma, widths, batch, learning starts).
-ORACLE_POINT_GOAL_HYPERPARAMS: dict[str, Any] = dict(
-    learning_rate=1e-3,
-    learning_starts=800,
-    gamma=0.9,
-    batch_size=128,
-    policy_kwargs=dict(net_arch=[64, 64]),
-)
-# Other families: the RL settings of zoo_configs/elue.yml's default (ML1) entry.
-ORACLE_DEFAULT_HYPERPARAMS: dict[str, Any] = dict(
-    learning_rate=3e-4,
-    learning_starts=10_000,
-    gamma=0.99,
-    tau=0.005,
-    batch_size=256,
-    policy_kwargs=dict(net_arch=[256, 256, 256]),
-)
+# The arguments of ELUE's that SB3's SAC takes as they are (the Oracle is trained at ELUE's RL settings).
+ORACLE_KEYS = ("learning_rate", "learning_starts", "gamma", "tau", "batch_size")
+
+
+def oracle_hyperparams(elue_hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """
+    The Oracle's SAC arguments at ELUE's RL settings: its learning rate, learning starts, gamma, tau and batch size,
+    and the hidden layers of its pi, Q and V (``net_arch``; the embedding's arguments do not apply).
+
+    :param elue_hyperparams: ELUE's constructor arguments, e.g. ``sb3_elue.hyperparams.zoo_entry("elue", env_id)[0]``
+    """
+    hyperparams = {key: elue_hyperparams[key] for key in ORACLE_KEYS if key in elue_hyperparams}
+    net_arch = elue_hyperparams.get("policy_kwargs", {}).get("net_arch")
+    if net_arch is not None:
+        hyperparams["policy_kwargs"] = dict(net_arch=net_arch)
+    return hyperparams
 
 
 def current_task(meta: MetaTaskEnv) -> Any:

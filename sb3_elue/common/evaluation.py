@@ -1,24 +1,23 @@
 """
-Meta-test protocol: per-task, per-episode-index returns with the belief carried across a trial, and an adapter to
-Meta-World's own protocol (``metaworld.evaluation.metalearning_evaluation``).
+Meta-test protocol: per-task, per-episode-index returns with the policy's state (ELUE's belief, PEARL's posterior)
+carried across a trial, and the trial runner that it, the baselines' protocol and meta-test adaptation share.
 """
 
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv
 
-from sb3_elue.common.belief import update_belief_state
-from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, MetaTaskEnv, prior_observation
+from sb3_elue.envs.meta_env import MetaTaskEnv, prior_observation
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 BeliefMode = Literal["online", "prior"]
+Observation = np.ndarray | dict[str, np.ndarray]  # one env's (or a batch's): a MetaTaskEnv's Dict, a baseline's Box
 
 
 @dataclass
@@ -69,8 +68,11 @@ def single_env(env: gym.Env | VecEnv) -> gym.Env:
     return env
 
 
-def _batch(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    return {k: v[None] for k, v in obs.items()}
+def batch_observation(obs: Observation) -> Observation:
+    """One env's observation as a batch of one (each entry of a Dict observation)."""
+    if isinstance(obs, dict):
+        return {key: value[None] for key, value in obs.items()}
+    return obs[None]
 
 
 def warn_if_train_split(env: gym.Env, caller: str) -> None:
@@ -93,6 +95,100 @@ def trial_seed(seed: int | None, task: int) -> int | None:
 
 
 @contextmanager
+def trial_length(meta: MetaTaskEnv, episodes_per_task: int) -> Iterator[None]:
+    """
+    ``meta`` holds each task for ``episodes_per_task`` episodes until the block ends, then goes back to its own
+    trial length.
+
+    :param meta: the MetaTaskEnv
+    :param episodes_per_task: episodes per trial within the block
+    """
+    saved = meta.episodes_per_task
+    meta.episodes_per_task = episodes_per_task
+    try:
+        yield
+    finally:
+        meta.episodes_per_task = saved
+
+
+class TrialStep(NamedTuple):
+    """One step of a :class:`TrialRunner`: the observation acted on (a batch of one), the action and the outcome."""
+
+    obs: Observation
+    action: np.ndarray
+    next_obs: Observation
+    reward: float
+    terminated: bool
+    truncated: bool
+    info: dict[str, Any]
+
+
+class TrialRunner:
+    """
+    Drives one env through trials as the meta-test protocol does: reset on a task, ``predict`` with the carried state
+    and ``episode_start`` (True on an episode's first step), step, and the episode's return, length and success (any
+    step) accumulated. The state is carried across the episodes of a trial and dropped when a trial starts.
+    ``evaluate_meta`` (which also scores the baselines) and meta-test adaptation run their trials with it.
+
+    :param env: the env (a MetaTaskEnv, possibly wrapped)
+    :param model: anything with ``predict(obs, state, episode_start, deterministic)``, looked up at every step (meta-test
+        adaptation swaps the policy mid-trial)
+    :param deterministic: deterministic actions
+    :param observe: what ``predict`` sees of each observation (default: the observation itself)
+    """
+
+    def __init__(
+        self,
+        env: gym.Env,
+        model: Any,
+        deterministic: bool,
+        observe: Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]] | None = None,
+    ):
+        self.env = env
+        self.model = model
+        self.deterministic = deterministic
+        self.observe = observe
+        self.obs: Any = None
+        self.state: tuple[np.ndarray, ...] | None = None
+        self._new_episode()
+
+    def _new_episode(self) -> None:
+        self.episode_start = True
+        self.episode_return, self.episode_length, self.success, self.done = 0.0, 0, False, False
+
+    def start(self, task: int, seed: int | None = None) -> None:
+        """A new trial on the task of index ``task``: ``reset(seed=seed, options={"task": task})``, no state."""
+        self.obs, _ = self.env.reset(seed=seed, options={"task": task})
+        self.state = None
+        self._new_episode()
+
+    def batched_obs(self) -> Observation:
+        """The current observation as a batch of one."""
+        return batch_observation(self.obs)
+
+    def next_episode(self) -> None:
+        """The next episode of the trial (same task, state kept)."""
+        self.obs, _ = self.env.reset()
+        self._new_episode()
+
+    def step(self) -> TrialStep:
+        """Act on the current observation and step the env; ``done`` says whether the episode ended."""
+        obs = self.batched_obs()
+        seen = obs if self.observe is None else batch_observation(self.observe(self.obs))
+        action, self.state = self.model.predict(
+            seen, state=self.state, episode_start=np.array([self.episode_start]), deterministic=self.deterministic
+        )
+        next_obs, reward, terminated, truncated, info = self.env.step(action[0])
+        self.episode_start = False
+        self.episode_return += float(reward)
+        self.episode_length += 1
+        self.success = self.success or bool(info.get("is_success", False))
+        self.done = bool(terminated or truncated)
+        self.obs = next_obs
+        return TrialStep(obs, action, next_obs, float(reward), bool(terminated), bool(truncated), info)
+
+
+@contextmanager
 def meta_test_trials(
     env: gym.Env | VecEnv, n_tasks: int | None, episodes_per_task: int
 ) -> Iterator[tuple[gym.Env, MetaTaskEnv, int]]:
@@ -109,12 +205,8 @@ def meta_test_trials(
     n_tasks = len(meta.tasks) if n_tasks is None else n_tasks
     if not 1 <= n_tasks <= len(meta.tasks):
         raise ValueError(f"n_tasks must be in [1, {len(meta.tasks)}] for this split, got {n_tasks}.")
-    saved_trial_length = meta.episodes_per_task
-    meta.episodes_per_task = episodes_per_task
-    try:
+    with trial_length(meta, episodes_per_task):
         yield gym_env, meta, n_tasks
-    finally:
-        meta.episodes_per_task = saved_trial_length
 
 
 def evaluate_meta(
@@ -128,11 +220,17 @@ def evaluate_meta(
     seed: int | None = None,
 ) -> MetaEvaluation:
     """
-    Run one trial of ``episodes_per_task`` episodes on each of the first ``n_tasks`` tasks of ``env``'s split.
-    The belief is carried across the trial's episodes; ``belief="prior"`` keeps it at the prior (NoBelUpdate).
+    Run one trial of ``episodes_per_task`` episodes on each of the first ``n_tasks`` tasks of ``env``'s split, in
+    order: return and success (any step) per [task, episode index], the episode index being the MetaTaskEnv's
+    ``info["episode_in_task"]``. The policy's state (ELUE's belief, PEARL's posterior) is carried across the trial's
+    episodes; ``belief="prior"`` keeps ELUE's belief at the prior (NoBelUpdate).
+
+    The same protocol scores the baselines (``sb3_elue.baselines.evaluate_trials``): with RL2's ``TrialEnv`` a trial
+    is one SB3 episode (the wrapper hides the inner episode ends), with the Oracle's ``TaskObservedEnv`` an episode is
+    an inner episode.
 
     :param model: an ELUE or PEARL model (anything with ``predict(obs, state, episode_start, deterministic)``)
-    :param env: a MetaTaskEnv (possibly wrapped) or a DummyVecEnv of them; its first env is used
+    :param env: a MetaTaskEnv (possibly wrapped) or a DummyVecEnv of one
     :param n_tasks: tasks to evaluate (default: every task of the split)
     :param episodes_per_task: episodes per trial
     :param deterministic: deterministic actions
@@ -147,142 +245,20 @@ def evaluate_meta(
     with meta_test_trials(env, n_tasks, episodes_per_task) as (gym_env, meta, n_tasks):
         returns = np.zeros((n_tasks, episodes_per_task))
         successes = np.zeros((n_tasks, episodes_per_task))
+        runner = TrialRunner(gym_env, model, deterministic, prior_observation if belief == "prior" else None)
+        notify = step_callback or (lambda task, episode, obs: None)
         for task in range(n_tasks):
-            state = None
-            obs, _ = gym_env.reset(seed=trial_seed(seed, task), options={"task": task})
-            for episode in range(episodes_per_task):
-                if episode > 0:
-                    obs, _ = gym_env.reset()
-                if step_callback is not None:
-                    step_callback(task, episode, obs)
-                done, success = False, False
-                episode_start = np.array([True])  # PEARL draws z at episode starts; ELUE ignores it
-                while not done:
-                    seen = prior_observation(obs) if belief == "prior" else obs
-                    action, state = model.predict(
-                        _batch(seen), state=state, episode_start=episode_start, deterministic=deterministic
-                    )
-                    episode_start = np.array([False])
-                    obs, reward, terminated, truncated, info = gym_env.step(action[0])
-                    if step_callback is not None:
-                        step_callback(task, episode, obs)
-                    returns[task, episode] += float(reward)
-                    success = success or bool(info.get("is_success", False))
-                    done = terminated or truncated
-                successes[task, episode] = float(success)
+            runner.start(task, seed=trial_seed(seed, task))
+            notify(task, 0, runner.obs)
+            while True:
+                step = runner.step()
+                episode = int(step.info["episode_in_task"])  # a wrapper may hide episode ends (RL2's TrialEnv)
+                returns[task, episode] += step.reward
+                successes[task, episode] = max(successes[task, episode], float(step.info.get("is_success", False)))
+                notify(task, episode, runner.obs)
+                if runner.done:
+                    if episode + 1 >= episodes_per_task:
+                        break
+                    runner.next_episode()
+                    notify(task, episode + 1, runner.obs)
     return MetaEvaluation(returns, successes, [meta.task_ids[t] for t in range(n_tasks)])
-
-
-class MetaWorldAgent:
-    """
-    An ELUE model as a ``metaworld.evaluation.MetaLearningAgent``, so that
-    ``metaworld.evaluation.metalearning_evaluation(MetaWorldAgent(model), envs)`` runs Meta-World's own protocol on
-    its vector envs (e.g. ``gym.make_vec("Meta-World/ML1-test", env_name="reach-v3", max_episode_steps=150)``, the
-    paper's episode length; Meta-World's default is 500). Each sub-env holds a task and its own belief. The model must
-    be meta-trained on the same Meta-World family (39-dim states, 4-dim actions).
-
-    How the protocol maps to Algorithm 2 (its ``"inference"`` mode, every sub-env a meta-test task):
-
-    - ``init()``: every sub-env has a new task: the beliefs restart from the prior.
-    - ``adapt_action(obs)``: the adaptation episodes are the initial sampling. The last transition
-      c = (s, a, r, s') of each sub-env is folded into its belief (``update_belief_state``, up to the policy's
-      ``online_belief_limit`` transitions, as in ``predict``), then a ~ pi(a | s, b) (sampled unless
-      ``deterministic_adaptation``).
-    - ``step(timestep)``: (s, a, r) is held until the next observation brings s'. The transition that ends an
-      episode is dropped: with autoreset the next observation is the next episode's first state, and the protocol
-      does not pass the final one.
-    - ``adapt()``: the belief is fixed, from every adaptation transition since ``init()`` (several adaptation rounds
-      keep accumulating into it). There is no gradient step: one model serves all the sub-envs' tasks at once, so
-      fine-tuning (``"nobelgrad"``, ``"belgrad"``) is ``ELUE.adapt``'s job, one task at a time.
-    - ``eval_action(obs)``: pi(a | s, b) with the fixed belief (deterministic unless ``deterministic=False``); the
-      evaluation episodes do not change it.
-    - ``reset(env_mask)``: episode ends. A belief spans the task's whole trial, so it is kept; only a held
-      transition of those sub-envs is dropped.
-
-    :param model: a meta-trained ELUE model (anything with a ``BeliefPolicy`` as ``policy``)
-    :param deterministic: deterministic actions in the evaluation episodes
-    :param deterministic_adaptation: deterministic actions in the adaptation episodes
-    """
-
-    def __init__(self, model: Any, deterministic: bool = True, deterministic_adaptation: bool = False):
-        self.policy = model.policy
-        self.deterministic = deterministic
-        self.deterministic_adaptation = deterministic_adaptation
-        self._state: tuple[th.Tensor, ...] | None = None  # running belief state per sub-env (sum of f(c), count, ...)
-        self._held: tuple[np.ndarray, ...] | None = None  # (s, a, r, done) of the last step, waiting for s'
-        self._fixed_belief: th.Tensor | None = None
-
-    def _states(self, observations: np.ndarray) -> th.Tensor:
-        obs = np.asarray(observations, dtype=np.float32)
-        if obs.ndim != 2 or obs.shape[1] != self.policy.obs_dim:
-            raise ValueError(
-                f"MetaWorldAgent: the model was trained on {self.policy.obs_dim}-dim states, the vector env gives "
-                f"observations of shape {obs.shape}. Evaluate on the Meta-World family the model was trained on."
-            )
-        return th.as_tensor(obs, device=self.policy.device)
-
-    def _belief(self, n_envs: int) -> th.Tensor:
-        encoder = self.policy.encoder
-        if encoder is None or self._state is None:
-            return self.policy.empty_belief(n_envs)
-        return encoder.belief(self._state[0], self._state[1])
-
-    def _act(self, states: th.Tensor, belief: th.Tensor, deterministic: bool) -> np.ndarray:
-        self.policy.set_training_mode(False)
-        actions = self.policy.actor(states, belief, deterministic=deterministic).actions
-        return self.policy.unscale_action(actions.cpu().numpy())
-
-    def init(self) -> None:
-        self._state, self._held, self._fixed_belief = None, None, None
-
-    @th.no_grad()
-    def adapt_action(self, observations: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        states = self._states(observations)
-        n_envs = states.shape[0]
-        encoder = self.policy.encoder
-        if encoder is not None:
-            transition_dim = 2 * self.policy.obs_dim + self.policy.action_dim + 1
-            transitions = th.zeros(n_envs, transition_dim, device=states.device)
-            valid = th.zeros(n_envs, 1, dtype=th.bool, device=states.device)
-            if self._held is not None:
-                s, a, r, done = self._held
-                scaled = np.clip(self.policy.scale_action(a), -1.0, 1.0)  # as MetaTaskEnv stores actions
-                held = np.concatenate([s, scaled, r[:, None], np.asarray(observations)], axis=1)
-                transitions = th.as_tensor(held, dtype=th.float32, device=states.device)
-                valid = th.as_tensor(~done, device=states.device).reshape(n_envs, 1)
-            new_task = th.full((n_envs, 1), float(self._state is None), device=states.device)
-            obs = {OBSERVATION_KEY: states, TRANSITION_KEY: transitions, NEW_TASK_KEY: new_task}
-            limit, window = self.policy.online_belief_limit, self.policy.online_belief_window
-            new_state = update_belief_state(encoder, obs, self._state, limit, window=window)
-            if self._state is not None:  # sub-envs without a complete transition keep their belief
-                new_state = tuple(
-                    th.where(valid.reshape(n_envs, *[1] * (new.dim() - 1)), new, old)
-                    for new, old in zip(new_state, self._state, strict=True)
-                )
-            self._state = new_state
-        self._held = None
-        return self._act(states, self._belief(n_envs), self.deterministic_adaptation), {}
-
-    def step(self, timestep: Any) -> None:
-        done = np.logical_or(timestep.terminated, timestep.truncated)
-        self._held = (
-            np.asarray(timestep.observation, dtype=np.float32),
-            np.asarray(timestep.action, dtype=np.float32),
-            np.asarray(timestep.reward, dtype=np.float32),
-            np.asarray(done, dtype=bool),
-        )
-
-    def adapt(self) -> None:
-        self._held = None  # the protocol resets the envs after each adaptation round
-        if self._state is not None:
-            self._fixed_belief = self._belief(self._state[0].shape[0])
-
-    @th.no_grad()
-    def eval_action(self, observations: np.ndarray) -> np.ndarray:
-        states = self._states(observations)
-        belief = self._fixed_belief if self._fixed_belief is not None else self._belief(states.shape[0])
-        return self._act(states, belief, self.deterministic)
-
-    def reset(self, env_mask: np.ndarray) -> None:
-        if self._held is not None:
-            self._held = (*self._held[:3], self._held[3] | np.asarray(env_mask, dtype=bool))

@@ -1,16 +1,31 @@
-"""What ELUE and PEARL share on top of SB3's OffPolicyAlgorithm: meta-batches and a policy state carried in collection."""
+"""
+What ELUE and PEARL share on top of SB3's OffPolicyAlgorithm: meta-batches of tasks, a policy state carried in
+collection, the SAC-v1 update step of pi, Q and V, and meta-test adaptation (``adapt``) with its per-algorithm steps.
+"""
 
 import warnings
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
+import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize, unwrap_vec_wrapper
+from torch import nn
 
+from sb3_elue.common.adaptation import AdaptationMode, AdaptationResult, adapt, check_spaces
+from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.evaluation import Observation
+from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_observation_space
+from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.save_util import CheckpointMixin
+from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
+
+SelfMetaOffPolicyAlgorithm = TypeVar("SelfMetaOffPolicyAlgorithm", bound="MetaOffPolicyAlgorithm")
 
 
 def check_meta_batch(batch_size: int, meta_batch_size: int) -> None:
@@ -43,15 +58,126 @@ def check_no_belief_breaking_wrapper(env: VecEnv) -> None:
             )
 
 
+# What SB3's check_for_correct_spaces says (in load and set_env) without saying which space is the model's
+SB3_SPACES_ERROR = "spaces do not match"
+
+
+def _name_the_spaces(error: ValueError, observation_space: spaces.Space, action_space: spaces.Space, env: GymEnv) -> None:
+    """Raise ``check_spaces``' error, which names the model's and the env's spaces, from SB3's ``error``."""
+    try:
+        check_spaces(observation_space, action_space, env)
+    except ValueError as mismatch:
+        raise mismatch from error
+
+
 class MetaOffPolicyAlgorithm(CheckpointMixin):
     """
     An off-policy meta-RL algorithm whose policy keeps a per-env state from ``predict``'s inputs (ELUE's belief,
-    PEARL's posterior). During collection that state is carried from step to step, also during the warm-up (so it is
-    complete when the policy starts acting), ``episode_start`` is passed as for a recurrent policy, and the state is
-    dropped whenever the env is reset (every env then starts a new task).
+    PEARL's posterior) and trains pi, twin Q and V like SAC v1 on meta-batches of tasks.
+
+    During collection that state is carried from step to step, also during the warm-up (so it is complete when the
+    policy starts acting), ``episode_start`` is passed as for a recurrent policy, and the state is dropped whenever the
+    env is reset (every env then starts a new task). ``adapt`` runs meta-test adaptation
+    (:func:`sb3_elue.common.adaptation.adapt`) with the algorithm's ``adaptation_modes`` and the steps that a
+    subclass overrides: ``_check_adaptable``, ``_end_initial_sampling``, ``_adaptation_gradient_step`` and
+    ``_adaptation_metrics``.
+
+    The arguments are those of SB3's ``OffPolicyAlgorithm`` (documented by ELUE and PEARL), and:
+
+    :param meta_batch_size: tasks per RL gradient step (sampled with replacement among tasks with data, as PEARL);
+        each gets ``batch_size // meta_batch_size`` transitions
+    :param kl_weight: weight of the encoder's KL(q(z | c) || N(0, I))
+    :param reward_scale: rewards are multiplied by this in the Q target
+    :param max_grad_norm: clip the gradient of each optimizer's parameters to this global norm (None: no clipping)
     """
 
+    # the buffer class this algorithm needs (``replay_buffer_class`` may be a subclass of it)
+    replay_buffer_base: ClassVar[type[MultiTaskReplayBuffer]] = MultiTaskReplayBuffer
+    adaptation_modes: ClassVar[dict[str, AdaptationMode]] = {}
+    default_adaptation_mode: ClassVar[str] = ""
+    policy: MetaPolicy
+    replay_buffer: MultiTaskReplayBuffer
+    actor: BeliefActor
+    critic: BeliefCritic
     _policy_state: tuple[np.ndarray, ...] | None = None
+
+    def __init__(
+        self,
+        policy: str | type[MetaPolicy],
+        env: GymEnv | str | None,
+        learning_rate: float | Schedule,
+        buffer_size: int,
+        learning_starts: int,
+        batch_size: int,
+        tau: float,
+        gamma: float,
+        train_freq: int | tuple[int, str],
+        gradient_steps: int,
+        action_noise: ActionNoise | None,
+        replay_buffer_class: type[ReplayBuffer] | None,
+        replay_buffer_kwargs: dict[str, Any] | None,
+        optimize_memory_usage: bool,
+        meta_batch_size: int,
+        kl_weight: float,
+        reward_scale: float,
+        max_grad_norm: float | None,
+        stats_window_size: int,
+        tensorboard_log: str | None,
+        policy_kwargs: dict[str, Any] | None,
+        verbose: int,
+        seed: int | None,
+        device: th.device | str,
+    ):
+        check_meta_batch(batch_size, meta_batch_size)
+        self._check_replay_buffer_class(replay_buffer_class)
+        super().__init__(
+            policy,
+            env,  # type: ignore[arg-type]
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class=replay_buffer_class or self.replay_buffer_base,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            sde_support=False,
+            support_multi_env=True,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.meta_batch_size = meta_batch_size
+        self.kl_weight = kl_weight
+        self.reward_scale = reward_scale
+        self.max_grad_norm = max_grad_norm
+
+    @classmethod
+    def _check_replay_buffer_class(cls, replay_buffer_class: type[ReplayBuffer] | None) -> None:
+        required = cls.replay_buffer_base
+        if replay_buffer_class is not None and not issubclass(replay_buffer_class, required):
+            raise TypeError(
+                f"{cls.__name__} needs a {required.__name__} (or a subclass of it), got {replay_buffer_class.__name__}."
+            )
+
+    # ----------------------------------------------------------------- setup
+    def _setup_model(self) -> None:
+        if self.observation_space is not None:
+            check_meta_observation_space(self.observation_space)
+        super()._setup_model()
+        self._create_aliases()
+
+    def _create_aliases(self) -> None:
+        self.actor = self.policy.actor
+        self.critic = self.policy.critic
 
     @staticmethod
     def _wrap_env(env: GymEnv, verbose: int = 0, monitor_wrapper: bool = True) -> VecEnv:
@@ -76,8 +202,33 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_policy_state"]
+        return [*super()._excluded_save_params(), "_policy_state", "actor", "critic"]
 
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "actor.optimizer", "critic.optimizer"], []
+
+    @classmethod
+    def load(cls, path, env: GymEnv | None = None, *args, **kwargs):  # type: ignore[override]
+        """SB3's ``load``; a model trained on other spaces than ``env``'s fails with both spaces named."""
+        try:
+            return super().load(path, env, *args, **kwargs)
+        except ValueError as error:
+            if env is not None and SB3_SPACES_ERROR in str(error):
+                data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
+                assert data is not None
+                _name_the_spaces(error, data["observation_space"], data["action_space"], env)
+            raise
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        """SB3's ``set_env``; an env of other spaces than the model's fails with both spaces named."""
+        try:
+            super().set_env(env, force_reset)
+        except ValueError as error:
+            if SB3_SPACES_ERROR in str(error):
+                _name_the_spaces(error, self.observation_space, self.action_space, env)
+            raise
+
+    # ------------------------------------------------------------ collection
     def _setup_learn(
         self, total_timesteps: int, callback: MaybeCallback = None, reset_num_timesteps: bool = True, *args, **kwargs
     ):
@@ -113,15 +264,125 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
 
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
+    def learn(
+        self: SelfMetaOffPolicyAlgorithm,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str | None = None,
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMetaOffPolicyAlgorithm:
+        """SB3's ``learn``; the tensorboard run is named after the algorithm unless ``tb_log_name`` is given."""
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name or type(self).__name__,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    # -------------------------------------------------------------- training
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        """Every optimizer whose learning rate follows the schedule."""
+        return [self.actor.optimizer, self.critic.optimizer]
+
+    def _start_training(self) -> TrainLogs:
+        """Training mode and the scheduled learning rates, at the start of ``train``; an empty log for its steps."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self._optimizers())
+        return new_train_logs()
+
+    def _record_training(self, logs: TrainLogs, **counters: int) -> None:
+        """``train/n_updates`` and the other counters, then the mean of each logged value, at the end of ``train``."""
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        for key, count in counters.items():
+            self.logger.record(f"train/{key}", count, exclude="tensorboard")
+        for key, value in mean_train_logs(logs).items():
+            self.logger.record(f"train/{key}", value)
+
+    def _tasks_with_data(self) -> np.ndarray:
+        tasks = self.replay_buffer.task_ids()
+        if len(tasks) == 0:
+            raise RuntimeError(
+                f"{type(self).__name__}.train() was called with an empty replay buffer: collect data first (learning_starts)."
+            )
+        return tasks
+
+    def _sample_meta_batch(self, batch_size: int) -> tuple[np.ndarray, TaskBatch]:
+        """``meta_batch_size`` tasks with data (with replacement) and ``batch_size // meta_batch_size`` transitions of each."""
+        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
+        return tasks, self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
+
+    def _optimize(self, modules: list[nn.Module], loss: th.Tensor) -> None:
+        """One backward of ``loss``, then each module's own optimizer step, its gradient clipped first."""
+        optimizers: list[th.optim.Optimizer] = [module.optimizer for module in modules]  # type: ignore[misc]
+        for optimizer in optimizers:
+            optimizer.zero_grad()
+        loss.backward()
+        for optimizer in optimizers:
+            if self.max_grad_norm is not None:
+                params = [p for group in optimizer.param_groups for p in group["params"]]
+                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+            optimizer.step()
+
+    def _apply_update(self, modules: list[nn.Module], loss: th.Tensor, logs: TrainLogs, **logged: th.Tensor) -> None:
+        """
+        The end of an update of pi, Q and V: :meth:`_optimize`, the Polyak average of V into the target V, and the
+        ``logged`` values (detached) appended to ``logs``.
+        """
+        self._optimize(modules, loss)
+        with th.no_grad():
+            sources, targets = self.policy.polyak_pairs()
+            th._foreach_lerp_(targets, sources, self.tau)  # Polyak, one kernel for all tensors
+        for key, value in logged.items():
+            logs[key].append(value.detach())
+
+    # ------------------------------------------------------------ meta-test
+    def adapt(self, env: GymEnv, total_timesteps: int, mode: str | None = None, **kwargs: Any) -> AdaptationResult:
+        """
+        Meta-test adaptation to one held-out task, in place: one trial of ``total_timesteps`` steps on the task with
+        the policy's state updated from every transition, and, in the modes that train, gradient steps on the task's
+        own data after ``learning_starts`` steps. The modes are the algorithm's ``adaptation_modes``.
+
+        :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
+        :param total_timesteps: environment steps on the task, the initial sampling included
+        :param mode: a name of ``adaptation_modes``, case-insensitive (None: ``default_adaptation_mode``)
+        :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
+            ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
+            :func:`sb3_elue.common.adaptation.adapt`
+        :return: per-episode returns and successes
+        """
+        return adapt(self, env, total_timesteps, mode, **kwargs)
+
+    def _check_adaptable(self) -> None:
+        """Raise when the model cannot be adapted (called before anything runs)."""
+
+    def _end_initial_sampling(
+        self, mode: AdaptationMode, learning_rate: float, obs: Observation, state: tuple[np.ndarray, ...] | None
     ) -> None:
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        # OffPolicyAlgorithm never updates it: the next observation starts an episode where this step ended one.
-        self._last_episode_starts = dones
+        """
+        Called once, when the initial sampling ends (at the step ``learning_starts``, or after the last step when the
+        run ends first).
+
+        :param mode: the mode the run is in
+        :param learning_rate: the learning rate of the adaptation's gradient steps
+        :param obs: the observation about to be acted on, as a batch of one
+        :param state: the policy's state before it
+        """
+
+    def _adaptation_gradient_step(self, buffer: MultiTaskReplayBuffer, task_id: int, batch_size: int, logs: TrainLogs) -> None:
+        """
+        One gradient step on the test task's data (modes with ``train_networks``).
+
+        :param buffer: the task's transitions so far
+        :param task_id: the task's id in ``buffer``
+        :param batch_size: transitions per gradient step
+        :param logs: where the losses are appended
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no adaptation mode that trains the networks.")
+
+    def _adaptation_metrics(self, mode: AdaptationMode) -> dict[str, float]:
+        """Values recorded under ``adapt/`` with each episode, beside its return and the mean losses."""
+        return {}

@@ -2,9 +2,9 @@
 Checkpoints that survive crashes and resume a run: atomic writes, a version stamp and the RNG states in every model
 zip, a replay buffer that holds every step taken, and clear errors for files that cannot be loaded.
 
-ELUE and PEARL use :class:`CheckpointMixin` (through ``MetaOffPolicyAlgorithm``), and any other off-policy
-algorithm of this package should too, so that every sb3_elue zip has the same format and the same guarantees
-(``docs/algorithm.md``, "Checkpoints, resume and determinism").
+ELUE and PEARL both use :class:`CheckpointMixin` (through ``MetaOffPolicyAlgorithm``), so that every sb3_elue zip
+has the same format and the same guarantees (``docs/algorithm.md``, "Checkpoints, resume and determinism"); a new
+off-policy algorithm of this package gets them by subclassing ``MetaOffPolicyAlgorithm``.
 """
 
 import base64
@@ -39,10 +39,12 @@ FORMAT_VERSION = 1
 SelfCheckpointMixin = TypeVar("SelfCheckpointMixin", bound="CheckpointMixin")
 
 
-def _installed_version() -> str:
-    from sb3_elue import __version__  # at call time: sb3_elue/__init__ imports this module (through ELUE)
+VERSION_FILE = pathlib.Path(__file__).resolve().parents[1] / "version.txt"
 
-    return __version__
+
+def installed_version() -> str:
+    """The version of sb3_elue (``sb3_elue.__version__``), from ``sb3_elue/version.txt``."""
+    return VERSION_FILE.read_text().strip()
 
 
 def atomic_write(path: str | pathlib.Path, write: Callable[[io.BufferedIOBase], None], suffix: str) -> pathlib.Path:
@@ -206,7 +208,7 @@ def read_metadata(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type)
     if metadata["format_version"] > FORMAT_VERSION:
         raise ValueError(
             f"{path} was saved by sb3_elue {metadata['sb3_elue_version']} in checkpoint format "
-            f"{metadata['format_version']}; the installed sb3_elue {_installed_version()} reads formats up to "
+            f"{metadata['format_version']}; the installed sb3_elue {installed_version()} reads formats up to "
             f"{FORMAT_VERSION}. Upgrade sb3_elue (pip install -U sb3-elue) to load it."
         )
     if metadata["algorithm"] not in {cls.__name__ for cls in algorithm.__mro__}:
@@ -251,6 +253,9 @@ class CheckpointMixin(OffPolicyAlgorithm):
     - ``load`` of a seeded model restores the saved RNG states where SB3 reseeds with the model's seed, so a
       resumed run draws the numbers the uninterrupted one would have.
     - A step's transitions are stored before the callbacks run: a checkpoint written at step N holds N steps.
+      Storing also sets ``_last_episode_starts`` to the step's ``dones`` (SB3's OffPolicyAlgorithm never updates
+      it): the next observation starts an episode where this step ended one, for the policies that read
+      ``episode_start``.
     - ``load_replay_buffer`` names a truncated file or a buffer of the wrong class.
     """
 
@@ -272,7 +277,7 @@ class CheckpointMixin(OffPolicyAlgorithm):
         """
         metadata = {
             "format_version": FORMAT_VERSION,
-            "sb3_elue_version": _installed_version(),
+            "sb3_elue_version": installed_version(),
             "algorithm": type(self).__name__,
             "rng": get_rng_state(self.action_space),
         }
@@ -379,6 +384,7 @@ class CheckpointMixin(OffPolicyAlgorithm):
         dones: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        self._last_episode_starts = dones
         if self._transition_stored:  # already stored by _StoreTransitionFirst, before the callbacks
             self._transition_stored = False
             return

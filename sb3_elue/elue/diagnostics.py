@@ -15,7 +15,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch as th
 
-from sb3_elue.elue.embedding import EmbeddingModel, kl_to_standard_normal
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
+from sb3_elue.common.losses import kl_to_standard_normal
+from sb3_elue.elue.embedding import EmbeddingModel
 
 if TYPE_CHECKING:
     from sb3_elue.elue.elue import ELUE
@@ -107,14 +109,35 @@ def belief_diagnostics(
     :return: the metrics above, keyed by name (see ``BELIEF_METRICS``)
     """
     embedding: EmbeddingModel | None = getattr(model, "embedding", None)
+    k = int(model.max_context if context_size is None else context_size)
+    tasks = _check_arguments(embedding, model.replay_buffer, n_tasks, n_contexts, k, n_heldout)
+    assert embedding is not None
+    rows = np.repeat(tasks, n_contexts)  # task-major: row t * n_contexts + j is context j of task t
+    context, held_out = _draw(model.replay_buffer, rows, k, n_heldout, seed)
+    with th.no_grad():
+        mask = th.ones(context.shape[0], k, 1, device=context.device)
+        mu, sigma = embedding.encoder.posterior(*embedding.encoder.context_sum(context, mask))  # [tasks * contexts, latent]
+        metrics = _posterior_metrics(mu, sigma, len(tasks), n_contexts)
+        metrics.update(_decoder_metrics(embedding, mu, held_out, len(tasks), n_contexts))
+    return metrics
+
+
+def _check_arguments(
+    embedding: EmbeddingModel | None,
+    buffer: MultiTaskReplayBuffer,
+    n_tasks: int,
+    n_contexts: int,
+    context_size: int,
+    n_heldout: int,
+) -> np.ndarray:
+    """The tasks to evaluate, or a clear error for arguments (or a model) the diagnostics cannot work with."""
     if embedding is None:
         raise ValueError(
             "belief_diagnostics needs a model with a task embedding: this one has none (use_embedding=False, the NoEmb "
             "ablation), so there is no belief to diagnose."
         )
-    k = int(model.max_context if context_size is None else context_size)
-    if k < 1:
-        raise ValueError(f"context_size must be >= 1 (transitions per context), got {k}.")
+    if context_size < 1:
+        raise ValueError(f"context_size must be >= 1 (transitions per context), got {context_size}.")
     if n_heldout < 1:
         raise ValueError(f"n_heldout must be >= 1 (held-out transitions per context), got {n_heldout}.")
     if n_tasks < 2 or n_contexts < 2:
@@ -122,65 +145,68 @@ def belief_diagnostics(
             f"belief_diagnostics needs n_tasks >= 2 (between-task and other-task metrics) and n_contexts >= 2 "
             f"(within-task variance), got n_tasks={n_tasks}, n_contexts={n_contexts}."
         )
-    available = model.replay_buffer.task_ids()
+    available = buffer.task_ids()
     if len(available) < 2:
         raise ValueError(
             f"belief_diagnostics needs data of at least 2 tasks in the replay buffer (the between-task and other-task "
             f"metrics compare tasks), got {len(available)} (tasks with data: {available.tolist()}). Collect more "
             "episodes first (each trial of the env is one task), or load a replay buffer."
         )
-    tasks = _spread_tasks(available, n_tasks)
-    n_t, n_c = len(tasks), n_contexts
+    return _spread_tasks(available, n_tasks)
 
+
+def _draw(
+    buffer: MultiTaskReplayBuffer, rows: np.ndarray, context_size: int, n_heldout: int, seed: int | None
+) -> tuple[th.Tensor, th.Tensor]:
+    """A context and held-out transitions for each row's task; with ``seed``, numpy's global state is kept."""
     saved_rng = None
     if seed is not None:
         saved_rng = np.random.get_state()
         np.random.seed(seed)
     try:
-        rows = np.repeat(tasks, n_c)  # task-major: row t * n_c + j is context j of task t
-        context = model.replay_buffer.sample_tasks(rows, k).transitions()
-        held_out = model.replay_buffer.sample_tasks(rows, n_heldout).transitions()
+        context = buffer.sample_tasks(rows, context_size).transitions()
+        held_out = buffer.sample_tasks(rows, n_heldout).transitions()
     finally:
         if saved_rng is not None:
             np.random.set_state(saved_rng)
+    return context, held_out
 
-    encoder = embedding.encoder
-    with th.no_grad():
-        mask = th.ones(context.shape[0], k, 1, device=context.device)
-        feature_sum, count = encoder.context_sum(context, mask)
-        mu, sigma = encoder.posterior(feature_sum, count)  # [n_t * n_c, latent]
-        kl = kl_to_standard_normal(mu, sigma).mean()
 
-        mu_tasks = mu.reshape(n_t, n_c, -1)
-        within_var = mu_tasks.var(dim=1)  # [n_t, latent], unbiased over contexts
-        between_var = mu_tasks.mean(dim=1).var(dim=0)  # [latent], unbiased over tasks
-
-        # z of the own context, of the same-index context of the next task, and the prior mean, for each held-out row
-        z_other = mu_tasks.roll(shifts=1, dims=0).reshape_as(mu)
-        z = th.stack([mu, z_other, th.zeros_like(mu)]).unsqueeze(2).expand(-1, -1, n_heldout, -1)
-        log_p_r, log_p_s = embedding.log_likelihood(held_out.unsqueeze(0).expand(3, -1, -1, -1), z)
-        reward_nll = -log_p_r.mean(dim=(1, 2))  # own, other, prior
-        state_nll = -log_p_s.mean(dim=(1, 2)) / embedding.obs_dim
-
-    within = float(within_var.mean())
+def _posterior_metrics(mu: th.Tensor, sigma: th.Tensor, n_tasks: int, n_contexts: int) -> dict[str, float]:
+    """``kl``, ``sigma``, ``mu_within_std``, ``sigma_over_within``, ``between_within_ratio`` of the posteriors."""
+    mu_tasks = mu.reshape(n_tasks, n_contexts, -1)
+    within_var = mu_tasks.var(dim=1)  # [n_t, latent], unbiased over contexts
+    between_var = mu_tasks.mean(dim=1).var(dim=0)  # [latent], unbiased over tasks
     sigma_mean = float(sigma.mean())
-    mu_within_std = within**0.5
-    r_own, r_other, r_prior = (float(x) for x in reward_nll)
-    s_own, s_other, s_prior = (float(x) for x in state_nll)
+    mu_within_std = float(within_var.mean()) ** 0.5
     return {
-        "kl": float(kl),
+        "kl": float(kl_to_standard_normal(mu, sigma).mean()),
         "sigma": sigma_mean,
         "mu_within_std": mu_within_std,
         "sigma_over_within": _ratio(sigma_mean, mu_within_std),
         "between_within_ratio": _ratio(float(between_var.sum()), float(within_var.mean(dim=0).sum())),
-        "reward_nll_own": r_own,
-        "reward_nll_other": r_other,
-        "reward_nll_prior": r_prior,
-        "reward_gain": r_prior - r_own,
-        "reward_other_gap": r_other - r_own,
-        "state_nll_own": s_own,
-        "state_nll_other": s_other,
-        "state_nll_prior": s_prior,
-        "state_gain": s_prior - s_own,
-        "state_other_gap": s_other - s_own,
     }
+
+
+def _decoder_metrics(
+    embedding: EmbeddingModel, mu: th.Tensor, held_out: th.Tensor, n_tasks: int, n_contexts: int
+) -> dict[str, float]:
+    """The decoders' NLLs of the held-out transitions with z of the own context, of another task's, and z = 0."""
+    n_heldout = held_out.shape[1]
+    # z of the own context, of the same-index context of the next task, and the prior mean, for each held-out row
+    z_other = mu.reshape(n_tasks, n_contexts, -1).roll(shifts=1, dims=0).reshape_as(mu)
+    z = th.stack([mu, z_other, th.zeros_like(mu)]).unsqueeze(2).expand(-1, -1, n_heldout, -1)
+    log_p_r, log_p_s = embedding.log_likelihood(held_out.unsqueeze(0).expand(3, -1, -1, -1), z)
+    metrics: dict[str, float] = {}
+    for name, nll in (("reward", -log_p_r.mean(dim=(1, 2))), ("state", -log_p_s.mean(dim=(1, 2)) / embedding.obs_dim)):
+        own, other, prior = (float(x) for x in nll)
+        metrics.update(
+            {
+                f"{name}_nll_own": own,
+                f"{name}_nll_other": other,
+                f"{name}_nll_prior": prior,
+                f"{name}_gain": prior - own,
+                f"{name}_other_gap": other - own,
+            }
+        )
+    return metrics

@@ -1,21 +1,22 @@
 """ELUE: embedding learning and evaluation of uncertainty (Imagawa, Hiraoka, Tsuruoka), meta-training (Algorithm 1)."""
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
+from sb3_elue.common import losses
+from sb3_elue.common.adaptation import AdaptationMode
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
-from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
-from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
-from sb3_elue.elue import adaptation, losses
-from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptationMode, AdaptationResult
+from sb3_elue.common.evaluation import Observation
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm
+from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
+from sb3_elue.common.train_logs import TrainLogs
+from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
 from sb3_elue.elue.diagnostics import belief_diagnostics
 from sb3_elue.elue.embedding import (
     EMBEDDING_REDUCTIONS,
@@ -25,18 +26,7 @@ from sb3_elue.elue.embedding import (
     EmbeddingTarget,
     embedding_loss,
 )
-from sb3_elue.elue.policies import (
-    ActorOutput,
-    BeliefActor,
-    BeliefCritic,
-    BeliefPolicy,
-    NetworkBeliefs,
-    check_meta_observation_space,
-)
-
-SelfELUE = TypeVar("SelfELUE", bound="ELUE")
-
-BETA_KEYS = ("pi", "qf", "vf")
+from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 
 
 def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tensor:
@@ -94,7 +84,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
-    :param max_grad_norm: clip each gradient to this global norm (None: no clipping)
+    :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
+        norm (None: no clipping)
     :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``
         every this many RL gradient steps (None: never); they draw from their own seed, so a run is the same with or
         without them
@@ -112,7 +103,6 @@ class ELUE(MetaOffPolicyAlgorithm):
     adaptation_modes: ClassVar[dict[str, AdaptationMode]] = ELUE_ADAPTATION_MODES
     default_adaptation_mode: ClassVar[str] = "belgrad"
     policy: BeliefPolicy
-    replay_buffer: MultiTaskReplayBuffer
     actor: BeliefActor
     critic: BeliefCritic
     embedding: EmbeddingModel | None
@@ -156,48 +146,37 @@ class ELUE(MetaOffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        if max_context < 1:
-            raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
-        check_meta_batch(batch_size, meta_batch_size)
-        if embedding_reduction not in EMBEDDING_REDUCTIONS:
-            raise ValueError(f"embedding_reduction must be one of {EMBEDDING_REDUCTIONS}, got {embedding_reduction!r}.")
-        if embedding_target not in EMBEDDING_TARGETS:
-            raise ValueError(f"embedding_target must be one of {EMBEDDING_TARGETS}, got {embedding_target!r}.")
-        if embedding_train_freq < 1:
-            raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")
-        if replay_buffer_class is not None and not issubclass(replay_buffer_class, MultiTaskReplayBuffer):
-            raise TypeError(f"ELUE needs a MultiTaskReplayBuffer (per-task rings), got {replay_buffer_class.__name__}.")
+        _check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
         super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise,
-            replay_buffer_class=replay_buffer_class or MultiTaskReplayBuffer,
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
-            policy_kwargs=policy_kwargs,
+            meta_batch_size=meta_batch_size,
+            kl_weight=kl_weight,
+            reward_scale=reward_scale,
+            max_grad_norm=max_grad_norm,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
             verbose=verbose,
-            device=device,
             seed=seed,
-            sde_support=False,
-            support_multi_env=True,
-            supported_action_spaces=(spaces.Box,),
+            device=device,
         )
-        self.meta_batch_size = meta_batch_size
         self.max_context = max_context
         self.embedding_batch_size = embedding_batch_size
         self.embedding_train_freq = embedding_train_freq
         self.initial_embedding_steps = initial_embedding_steps
-        self.kl_weight = kl_weight
         self.embedding_reduction = embedding_reduction
         self.embedding_target = embedding_target
         self.bottleneck_coef = bottleneck_coef
@@ -206,9 +185,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.log_action_ent_coef: th.Tensor | None = None
         self.action_ent_coef_optimizer: th.optim.Adam | None = None
         self.target_action_entropy = 0.0
-        self.reward_scale = reward_scale
         self.use_embedding = use_embedding
-        self.max_grad_norm = max_grad_norm
         self.diagnostics_interval = diagnostics_interval
         self._n_embedding_updates = 0
         if _init_setup_model:
@@ -221,16 +198,24 @@ class ELUE(MetaOffPolicyAlgorithm):
         if self.ent_coef is not None:
             return {"pi": float(self.ent_coef), "qf": 0.0, "vf": 0.0}
         if isinstance(self.bottleneck_coef, dict):
-            missing = [k for k in BETA_KEYS if k not in self.bottleneck_coef]
+            missing = [k for k in NETWORK_KEYS if k not in self.bottleneck_coef]
             if missing:
-                raise ValueError(f"bottleneck_coef as a dict needs the keys {BETA_KEYS}; missing {missing}.")
-            return {k: float(self.bottleneck_coef[k]) for k in BETA_KEYS}
-        return dict.fromkeys(BETA_KEYS, float(self.bottleneck_coef))
+                raise ValueError(f"bottleneck_coef as a dict needs the keys {NETWORK_KEYS}; missing {missing}.")
+            return {k: float(self.bottleneck_coef[k]) for k in NETWORK_KEYS}
+        return dict.fromkeys(NETWORK_KEYS, float(self.bottleneck_coef))
 
     def _setup_model(self) -> None:
-        if self.observation_space is not None:
-            check_meta_observation_space(self.observation_space)
         # Checked here, not in __init__: load() builds the model with default arguments, then sets the saved ones.
+        self._check_buffer_size()
+        self.betas  # noqa: B018  (validates bottleneck_coef before anything is built)
+        self.policy_kwargs = dict(self.policy_kwargs)  # the caller's dict stays as it was passed
+        self.policy_kwargs.setdefault("online_belief_limit", self.max_context)
+        self.policy_kwargs["use_embedding"] = self.use_embedding
+        self.policy_kwargs["use_bottleneck"] = self.ent_coef is None
+        super()._setup_model()
+        self._setup_action_entropy()
+
+    def _check_buffer_size(self) -> None:
         per_task_batch = self.batch_size // self.meta_batch_size
         if self.buffer_size < max(self.max_context, per_task_batch):
             raise ValueError(
@@ -239,14 +224,6 @@ class ELUE(MetaOffPolicyAlgorithm):
                 f"meta_batch_size ({per_task_batch}): raise buffer_size to at least "
                 f"{max(self.max_context, per_task_batch)}, or lower max_context / batch_size."
             )
-        self.betas  # noqa: B018  (validates bottleneck_coef before anything is built)
-        self.policy_kwargs = dict(self.policy_kwargs)  # the caller's dict stays as it was passed
-        self.policy_kwargs.setdefault("online_belief_limit", self.max_context)
-        self.policy_kwargs["use_embedding"] = self.use_embedding
-        self.policy_kwargs["use_bottleneck"] = self.ent_coef is None
-        super()._setup_model()
-        self._create_aliases()
-        self._setup_action_entropy()
 
     def _setup_action_entropy(self) -> None:
         coef = self.action_ent_coef
@@ -268,27 +245,19 @@ class ELUE(MetaOffPolicyAlgorithm):
             raise ValueError(f"action_ent_coef must be >= 0, got {coef}.")
 
     def _create_aliases(self) -> None:
-        self.actor = self.policy.actor
-        self.critic = self.policy.critic
+        super()._create_aliases()
         self.embedding = self.policy.embedding
 
     def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            "actor",
-            "critic",
-            "embedding",
-            "_vf_params",
-            "_vf_target_params",
-        ]
+        return [*super()._excluded_save_params(), "embedding"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts = ["policy", "actor.optimizer", "critic.optimizer"]
+        state_dicts, tensors = super()._get_torch_save_params()
         if self.use_embedding:
             state_dicts.append("embedding.optimizer")
         if self.action_ent_coef_optimizer is None:
-            return state_dicts, []
-        return [*state_dicts, "action_ent_coef_optimizer"], ["log_action_ent_coef"]
+            return state_dicts, tensors
+        return [*state_dicts, "action_ent_coef_optimizer"], [*tensors, "log_action_ent_coef"]
 
     def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:
         """alpha of pi2's action entropy (0 without it); learned ("auto"): one step of SB3's temperature loss first."""
@@ -303,23 +272,13 @@ class ELUE(MetaOffPolicyAlgorithm):
         return self.log_action_ent_coef.detach().exp()
 
     # -------------------------------------------------------------- training
-    def _optimize(self, modules: list[th.nn.Module], loss: th.Tensor) -> None:
-        """One backward of ``loss``, then each module's own optimizer step, its gradient clipped first."""
-        optimizers: list[th.optim.Optimizer] = [module.optimizer for module in modules]  # type: ignore[misc]
-        for optimizer in optimizers:
-            optimizer.zero_grad()
-        loss.backward()
-        for optimizer in optimizers:
-            if self.max_grad_norm is not None:
-                params = [p for group in optimizer.param_groups for p in group["params"]]
-                th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-            optimizer.step()
-
-    def _tasks_with_data(self) -> np.ndarray:
-        tasks = self.replay_buffer.task_ids()
-        if len(tasks) == 0:
-            raise RuntimeError("ELUE.train() was called with an empty replay buffer: collect data first (learning_starts).")
-        return tasks
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        optimizers = super()._optimizers()
+        if self.embedding is not None:
+            optimizers.append(self.embedding.optimizer)  # type: ignore[arg-type]
+        if self.action_ent_coef_optimizer is not None:
+            optimizers.append(self.action_ent_coef_optimizer)
+        return optimizers
 
     def _context_mask(self, n_tasks: int, width: int, low: int, high: int) -> th.Tensor:
         """Mask [tasks, width, 1] keeping the first k_i rows, k_i uniform in [low, high] per task."""
@@ -367,8 +326,7 @@ class ELUE(MetaOffPolicyAlgorithm):
 
     def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
         """Eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on a meta-batch of tasks."""
-        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
-        batch = self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
+        tasks, batch = self._sample_meta_batch(batch_size)
         belief, next_belief = self._training_beliefs(tasks, batch)
         belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
         flat = batch.merge_tasks()
@@ -410,16 +368,15 @@ class ELUE(MetaOffPolicyAlgorithm):
         if self.action_ent_coef is not None:
             actor_loss = actor_loss + alpha * pi.log_prob_a.mean()
         # The two losses share no parameters, so one backward gives each its own gradients.
-        self._optimize([self.critic, self.actor], q_loss + v_loss + actor_loss)
-
-        with th.no_grad():
-            sources, targets = self.policy.polyak_pairs()
-            th._foreach_lerp_(targets, sources, self.tau)  # Polyak, one kernel for all tensors
-
-        logs["actor_loss"].append(actor_loss.detach())
-        logs["q_loss"].append(q_loss.detach())
-        logs["v_loss"].append(v_loss.detach())
-        logs["log_prob_pi"].append(log_prob.detach().mean())
+        self._apply_update(
+            [self.critic, self.actor],
+            q_loss + v_loss + actor_loss,
+            logs,
+            actor_loss=actor_loss,
+            q_loss=q_loss,
+            v_loss=v_loss,
+            log_prob_pi=log_prob.mean(),
+        )
         if self.action_ent_coef is not None:
             logs["action_ent_coef"].append(th.as_tensor(alpha, device=self.device).reshape(()))
         if use_bottleneck:
@@ -429,15 +386,7 @@ class ELUE(MetaOffPolicyAlgorithm):
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Algorithm 1's training steps: embedding steps (first ``initial_embedding_steps`` of them) and RL steps."""
-        self.policy.set_training_mode(True)
-        optimizers = [self.actor.optimizer, self.critic.optimizer]
-        if self.embedding is not None:
-            optimizers.append(self.embedding.optimizer)  # type: ignore[arg-type]
-        if self.action_ent_coef_optimizer is not None:
-            optimizers.append(self.action_ent_coef_optimizer)
-        self._update_learning_rate(optimizers)
-        logs = new_train_logs()
-
+        logs = self._start_training()
         if self.embedding is not None:
             while self._n_embedding_updates < self.initial_embedding_steps:
                 self._embedding_step(logs)
@@ -446,11 +395,7 @@ class ELUE(MetaOffPolicyAlgorithm):
                 self._embedding_step(logs)
             self._rl_step(logs, batch_size)
         self._n_updates += gradient_steps
-
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/n_embedding_updates", self._n_embedding_updates, exclude="tensorboard")
-        for key, value in mean_train_logs(logs).items():
-            self.logger.record(f"train/{key}", value)
+        self._record_training(logs, n_embedding_updates=self._n_embedding_updates)
         self._record_belief_diagnostics(gradient_steps)
 
     def _record_belief_diagnostics(self, gradient_steps: int) -> None:
@@ -467,52 +412,45 @@ class ELUE(MetaOffPolicyAlgorithm):
         for key, value in belief_diagnostics(self, seed=self._n_updates).items():
             self.logger.record(f"train/belief_{key}", value)
 
-    def learn(
-        self: SelfELUE,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "ELUE",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfELUE:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
-
-    @classmethod
-    def load(cls, path, env: GymEnv | None = None, *args, **kwargs):  # type: ignore[override]
-        """SB3's ``load``; a model trained on other spaces than ``env``'s fails with both spaces named."""
-        try:
-            return super().load(path, env, *args, **kwargs)
-        except ValueError as error:
-            if env is None or "spaces do not match" not in str(error):
-                raise
-            data, _, _ = load_from_zip_file(path, device="cpu", custom_objects=kwargs.get("custom_objects"))
-            assert data is not None
+    # ------------------------------------------------------------- meta-test
+    def _check_adaptable(self) -> None:
+        if isinstance(self.policy, AdaptedBeliefPolicy):
             raise ValueError(
-                f"{path} holds a model trained on observation space {data['observation_space']} and action space "
-                f"{data['action_space']}, but the env has {env.observation_space} and {env.action_space}. Load it "
-                "with an env of the same task family (same state and action sizes)."
-            ) from error
+                f"This model is already adapted (mode {self.policy.adaptation_mode!r}): adapt the meta-trained model."
+            )
 
-    def adapt(self, env: GymEnv, total_timesteps: int, mode: str | None = None, **kwargs: Any) -> "AdaptationResult":
-        """
-        Meta-test adaptation to one held-out task (Algorithm 2): phi frozen, the belief updated every step during the
-        initial sampling and then fixed, then (``"nobelgrad"``, ``"belgrad"``) gradient steps on pi, Q and V. The
-        model is adapted in place (its policy becomes an ``AdaptedBeliefPolicy``, which saves and loads).
+    def _end_initial_sampling(
+        self, mode: AdaptationMode, learning_rate: float, obs: Observation, state: tuple[np.ndarray, ...] | None
+    ) -> None:
+        """The belief fixed (with this observation's transition folded in): the policy becomes an AdaptedBeliefPolicy."""
+        fix_belief(self, mode, learning_rate, obs, state)
 
-        :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
-        :param total_timesteps: environment steps on the task, the initial sampling included
-        :param mode: ``"inference"``, ``"nobelgrad"`` or ``"belgrad"`` (None: ``default_adaptation_mode``, belgrad)
-        :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
-            ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
-            ``sb3_elue.elue.adaptation.adapt``
-        :return: per-episode returns and successes
+    def _adaptation_gradient_step(self, buffer: MultiTaskReplayBuffer, task_id: int, batch_size: int, logs: TrainLogs) -> None:
         """
-        return adaptation.adapt(self, env, total_timesteps, mode=mode or self.default_adaptation_mode, **kwargs)
+        One step of eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on the meta-test task: meta-training's update
+        with each network's own (fixed or trainable) belief copy; b' = b, the belief being fixed.
+        """
+        policy = self.policy
+        assert isinstance(policy, AdaptedBeliefPolicy)
+        batch = TaskBatch(*(x[0] for x in buffer.sample_tasks([task_id], batch_size)))
+        pi, qf, vf = (policy.adapted_belief[key].expand(batch_size, -1) for key in NETWORK_KEYS)
+        self.update_networks(batch, NetworkBeliefs(pi, qf, vf, policy.adapted_belief_target.expand(batch_size, -1)), logs)
+
+    def _adaptation_metrics(self, mode: AdaptationMode) -> dict[str, float]:
+        """``belief_change`` in ``"belgrad"``: how far the trained belief copies moved from the fixed belief."""
+        if isinstance(self.policy, AdaptedBeliefPolicy) and mode.train_belief:
+            return {"belief_change": self.policy.belief_change()}
+        return {}
+
+
+def _check_embedding_arguments(
+    max_context: int, embedding_reduction: str, embedding_target: str, embedding_train_freq: int
+) -> None:
+    if max_context < 1:
+        raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
+    if embedding_reduction not in EMBEDDING_REDUCTIONS:
+        raise ValueError(f"embedding_reduction must be one of {EMBEDDING_REDUCTIONS}, got {embedding_reduction!r}.")
+    if embedding_target not in EMBEDDING_TARGETS:
+        raise ValueError(f"embedding_target must be one of {EMBEDDING_TARGETS}, got {embedding_target!r}.")
+    if embedding_train_freq < 1:
+        raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")

@@ -1,13 +1,15 @@
 """Embedding (paper section 3.1): reward and next-state decoders and the embedding loss (eq. embed_loss)."""
 
 import math
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple, cast
 
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
-from sb3_elue.common.belief import SetEncoder
+from sb3_elue.common.losses import kl_to_standard_normal
+from sb3_elue.elue.belief import SetEncoder
+from sb3_elue.envs.meta_env import split_transition
 
 LOG_STD_MIN, LOG_STD_MAX = -6.0, 2.0  # deterministic dynamics would otherwise drive log p to +inf
 
@@ -15,11 +17,6 @@ LOG_STD_MIN, LOG_STD_MAX = -6.0, 2.0  # deterministic dynamics would otherwise d
 def gaussian_log_prob(x: th.Tensor, mean: th.Tensor, log_std: th.Tensor) -> th.Tensor:
     """log N(x; mean, exp(log_std)^2), summed over the last axis."""
     return (-0.5 * ((x - mean) / log_std.exp()) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(dim=-1)
-
-
-def kl_to_standard_normal(mu: th.Tensor, sigma: th.Tensor) -> th.Tensor:
-    """KL(N(mu, sigma^2) || N(0, I)), summed over the last axis."""
-    return (0.5 * (mu**2 + sigma**2 - 1.0) - th.log(sigma)).sum(dim=-1)
 
 
 class GaussianDecoder(nn.Module):
@@ -70,13 +67,8 @@ class EmbeddingModel(nn.Module):
 
     def log_likelihood(self, transitions: th.Tensor, z: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """log p(r | s, a, s', z) and log p(s' | s, a, z) of each transition [..., transition_dim] given z [..., latent]."""
-        o, a = self.obs_dim, self.action_dim
-        s, action, r, s_next = (
-            transitions[..., :o],
-            transitions[..., o : o + a],
-            transitions[..., o + a],
-            transitions[..., o + a + 1 :],
-        )
+        # split_transition slices tensors as it slices arrays (it is typed for arrays)
+        s, action, r, s_next = cast(Any, split_transition)(transitions, self.obs_dim, self.action_dim)
         r_mean, r_log_std = self.reward_decoder(th.cat([s, action, s_next, z], dim=-1))
         s_offset, s_log_std = self.state_decoder(th.cat([s, action, z], dim=-1))
         return gaussian_log_prob(r.unsqueeze(-1), r_mean, r_log_std), gaussian_log_prob(s_next, s + s_offset, s_log_std)

@@ -1,5 +1,4 @@
-from sb3_elue.pearl.defaults import PEARL_POINT_GOAL_HYPERPARAMS
-from sb3_elue.pearl.pearl import PEARL
+from sb3_elue.pearl.pearl import PEARL, PEARL_ADAPTATION_MODES
 from sb3_elue.pearl.policies import PEARLPolicy
 
-__all__ = ["PEARL", "PEARL_POINT_GOAL_HYPERPARAMS", "PEARLPolicy"]
+__all__ = ["PEARL", "PEARL_ADAPTATION_MODES", "PEARLPolicy"]

@@ -1,28 +1,29 @@
 """PEARL (Rakelly et al. 2019, "Efficient Off-Policy Meta-RL via Probabilistic Context Variables"), the baseline."""
 
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
-from sb3_elue.common.buffers import TaskBatch
-from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_meta_batch
-from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
-from sb3_elue.elue import losses
-from sb3_elue.elue.adaptation import AdaptationMode, AdaptationResult, adapt
-from sb3_elue.elue.embedding import kl_to_standard_normal
-from sb3_elue.elue.policies import BeliefActor, BeliefCritic, check_meta_observation_space
-from sb3_elue.pearl.adaptation import PEARL_ADAPTATION_HOOKS, PEARL_ADAPTATION_MODES
+from sb3_elue.common import losses
+from sb3_elue.common.adaptation import AdaptationMode, adaptation_modes
+from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.evaluation import Observation
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm
+from sb3_elue.common.networks import BeliefActor, BeliefCritic
+from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.pearl.buffers import PEARLReplayBuffer
 from sb3_elue.pearl.encoder import ProductOfGaussiansEncoder, sample_z
 from sb3_elue.pearl.policies import PEARLPolicy
 
-SelfPEARL = TypeVar("SelfPEARL", bound="PEARL")
+PEARL_ADAPTATION_MODES = adaptation_modes(
+    AdaptationMode("pearlorg", "posterior updates and z drawn each episode, no gradient step (PEARLOrg)", False, False),
+    AdaptationMode("pearlgrad", "also fine-tune pi, Q and V on the task's data, the encoder frozen (PEARLGrad)", True, False),
+)
 
 
 class PEARL(MetaOffPolicyAlgorithm):
@@ -33,6 +34,11 @@ class PEARL(MetaOffPolicyAlgorithm):
     recent data (``context_buffer_size``); the actor and V see z detached. Data is collected with z from the prior
     in the first episode of each trial and from the posterior of the trial's context so far afterwards, z drawn at
     each episode start and held within the episode.
+
+    Meta-test (``adapt``, the ELUE paper's appendix): ``"pearlorg"`` is PEARL's own protocol (the posterior updated
+    from every transition, z drawn from it at each episode start, the first episode's from the prior, no parameter
+    update); ``"pearlgrad"`` also fine-tunes pi, Q and V on the task's data after ``learning_starts`` steps, the
+    encoder frozen. The model is adapted in place.
 
     Paper: Rakelly, Zhou, Quillen, Finn, Levine, "Efficient Off-Policy Meta-Reinforcement Learning via Probabilistic
     Context Variables", ICML 2019. Defaults follow its public configuration where they fit (docs/algorithm.md,
@@ -59,6 +65,8 @@ class PEARL(MetaOffPolicyAlgorithm):
     :param context_buffer_size: capacity of each task's recent-data ring the contexts are sampled from
     :param kl_weight: weight of KL(q(z|c) || N(0, I)), summed over the meta-batch's tasks as PEARL (its kl_lambda)
     :param reward_scale: rewards are multiplied by this in the Q target (PEARL's entropy weight is 1 / reward_scale)
+    :param max_grad_norm: clip the gradient of each optimizer's parameters (actor, critics, encoder) to this global
+        norm (None: no clipping, as PEARL)
     :param stats_window_size: window of the rollout logging
     :param tensorboard_log: tensorboard log folder
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``activation_fn``, ``latent_dim``,
@@ -70,6 +78,7 @@ class PEARL(MetaOffPolicyAlgorithm):
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"PEARLPolicy": PEARLPolicy}
+    replay_buffer_base: ClassVar[type[MultiTaskReplayBuffer]] = PEARLReplayBuffer
     adaptation_modes: ClassVar[dict[str, AdaptationMode]] = PEARL_ADAPTATION_MODES
     default_adaptation_mode: ClassVar[str] = "pearlorg"
     policy: PEARLPolicy
@@ -99,6 +108,7 @@ class PEARL(MetaOffPolicyAlgorithm):
         context_buffer_size: int = 400,
         kl_weight: float = 0.1,
         reward_scale: float = 5.0,
+        max_grad_norm: float | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -109,64 +119,57 @@ class PEARL(MetaOffPolicyAlgorithm):
     ):
         if context_size < 1 or context_buffer_size < 1:
             raise ValueError(f"context_size ({context_size}) and context_buffer_size ({context_buffer_size}) must be >= 1.")
-        check_meta_batch(batch_size, meta_batch_size)
-        if replay_buffer_class is not None and not issubclass(replay_buffer_class, PEARLReplayBuffer):
-            raise TypeError(
-                f"PEARL needs a PEARLReplayBuffer (per-task rings and a recent-data ring), got {replay_buffer_class.__name__}."
-            )
         super().__init__(
-            policy,
-            env,  # type: ignore[arg-type]
-            learning_rate,
-            buffer_size,
-            learning_starts,
-            batch_size,
-            tau,
-            gamma,
-            train_freq,
-            gradient_steps,
-            action_noise,
-            replay_buffer_class=replay_buffer_class or PEARLReplayBuffer,
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            buffer_size=buffer_size,
+            learning_starts=learning_starts,
+            batch_size=batch_size,
+            tau=tau,
+            gamma=gamma,
+            train_freq=train_freq,
+            gradient_steps=gradient_steps,
+            action_noise=action_noise,
+            replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs,
             optimize_memory_usage=optimize_memory_usage,
-            policy_kwargs=policy_kwargs,
+            meta_batch_size=meta_batch_size,
+            kl_weight=kl_weight,
+            reward_scale=reward_scale,
+            max_grad_norm=max_grad_norm,
             stats_window_size=stats_window_size,
             tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
             verbose=verbose,
-            device=device,
             seed=seed,
-            sde_support=False,
-            support_multi_env=True,
-            supported_action_spaces=(spaces.Box,),
+            device=device,
         )
-        self.meta_batch_size = meta_batch_size
         self.context_size = context_size
         self.context_buffer_size = context_buffer_size
-        self.kl_weight = kl_weight
-        self.reward_scale = reward_scale
         if _init_setup_model:
             self._setup_model()
 
     # ----------------------------------------------------------------- setup
     def _setup_model(self) -> None:
-        if self.observation_space is not None:
-            check_meta_observation_space(self.observation_space)
         self.replay_buffer_kwargs = {**self.replay_buffer_kwargs, "context_buffer_size": self.context_buffer_size}
         super()._setup_model()
-        self._create_aliases()
 
     def _create_aliases(self) -> None:
-        self.actor = self.policy.actor
-        self.critic = self.policy.critic
+        super()._create_aliases()
         self.encoder = self.policy.encoder
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "actor", "critic", "encoder"]
+        return [*super()._excluded_save_params(), "encoder"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "actor.optimizer", "critic.optimizer", "encoder.optimizer"], []
+        state_dicts, tensors = super()._get_torch_save_params()
+        return [*state_dicts, "encoder.optimizer"], tensors
 
     # -------------------------------------------------------------- training
+    def _optimizers(self) -> list[th.optim.Optimizer]:
+        return [*super()._optimizers(), self.encoder.optimizer]
+
     def update_networks(self, batch: TaskBatch, z: th.Tensor, kl_loss: th.Tensor | None, logs: TrainLogs) -> None:
         """
         One gradient step of SAC v1 on (s, z) over flat transitions [n, ...]: the update of meta-training and, with
@@ -200,36 +203,18 @@ class PEARL(MetaOffPolicyAlgorithm):
         if kl_loss is not None:
             loss = loss + kl_loss
             modules.append(self.encoder)
-        optimizers: list[th.optim.Optimizer] = [module.optimizer for module in modules]  # type: ignore[misc]
-        for optimizer in optimizers:
-            optimizer.zero_grad()
         # The losses share no parameters except phi (Q loss and KL), so one backward gives each its own gradients.
-        loss.backward()
-        for optimizer in optimizers:
-            optimizer.step()
-        with th.no_grad():
-            sources, targets = self.policy.polyak_pairs()
-            th._foreach_lerp_(targets, sources, self.tau)
-
-        logs["actor_loss"].append(actor_loss.detach())
-        logs["q_loss"].append(q_loss.detach())
-        logs["v_loss"].append(v_loss.detach())
-        logs["log_prob_pi"].append(pi.log_prob_a.detach().mean())
-
-    def _tasks_with_data(self) -> np.ndarray:
-        tasks = self.replay_buffer.task_ids()
-        if len(tasks) == 0:
-            raise RuntimeError("PEARL.train() was called with an empty replay buffer: collect data first (learning_starts).")
-        return tasks
+        self._apply_update(
+            modules, loss, logs, actor_loss=actor_loss, q_loss=q_loss, v_loss=v_loss, log_prob_pi=pi.log_prob_a.mean()
+        )
 
     def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
         """One meta-batch: a context per task from its recent data, z ~ q(z | c), the SAC losses and the KL."""
-        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
-        batch = self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
+        tasks, batch = self._sample_meta_batch(batch_size)
         context = self.replay_buffer.sample_context(tasks, self.context_size).transitions()
         mean, variance = self.encoder.context_posterior(context)
         z = sample_z(mean, variance)  # one z per task, shared by its transitions
-        kl = kl_to_standard_normal(mean, variance.sqrt()).sum()
+        kl = losses.kl_to_standard_normal(mean, variance.sqrt()).sum()
         n = batch.rewards.shape[1]
         flat_z = z.unsqueeze(1).expand(-1, n, -1).reshape(len(tasks) * n, -1)
         self.update_networks(batch.merge_tasks(), flat_z, self.kl_weight * kl, logs)
@@ -238,55 +223,31 @@ class PEARL(MetaOffPolicyAlgorithm):
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """PEARL's meta-training steps (its ``_take_step``), ``gradient_steps`` meta-batches."""
-        self.policy.set_training_mode(True)
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer, self.encoder.optimizer])
-        logs = new_train_logs()
+        logs = self._start_training()
         for _ in range(gradient_steps):
             self._rl_step(logs, batch_size)
         self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        for key, value in mean_train_logs(logs).items():
-            self.logger.record(f"train/{key}", value)
+        self._record_training(logs)
 
-    def learn(
-        self: SelfPEARL,
-        total_timesteps: int,
-        callback: MaybeCallback = None,
-        log_interval: int = 4,
-        tb_log_name: str = "PEARL",
-        reset_num_timesteps: bool = True,
-        progress_bar: bool = False,
-    ) -> SelfPEARL:
-        return super().learn(
-            total_timesteps=total_timesteps,
-            callback=callback,
-            log_interval=log_interval,
-            tb_log_name=tb_log_name,
-            reset_num_timesteps=reset_num_timesteps,
-            progress_bar=progress_bar,
-        )
+    # ------------------------------------------------------------- meta-test
+    def _end_initial_sampling(
+        self, mode: AdaptationMode, learning_rate: float, obs: Observation, state: tuple[np.ndarray, ...] | None
+    ) -> None:
+        """``"pearlgrad"``: fresh optimizers for pi and for Q and V at the adaptation's learning rate."""
+        if not mode.train_networks:
+            return
+        for module in (self.actor, self.critic):
+            module.optimizer = self.policy.optimizer_class(  # type: ignore[call-arg]
+                module.parameters(), lr=learning_rate, **self.policy.optimizer_kwargs
+            )
 
-    def adapt(self, env: GymEnv, total_timesteps: int, mode: str | None = None, **kwargs: Any) -> AdaptationResult:
+    def _adaptation_gradient_step(self, buffer: MultiTaskReplayBuffer, task_id: int, batch_size: int, logs: TrainLogs) -> None:
         """
-        Meta-test on one held-out task (one trial of ``total_timesteps`` steps): the posterior is updated from every
-        transition and z drawn from it at each episode start (the first episode's from the prior). ``"pearlorg"`` is
-        PEARL's own meta-test; ``"pearlgrad"`` also fine-tunes pi, Q and V on the task's data after
-        ``learning_starts`` steps, the encoder frozen (the ELUE paper's appendix). The model is adapted in place.
-
-        :param env: a MetaTaskEnv of held-out tasks, or a DummyVecEnv of one
-        :param total_timesteps: environment steps on the task
-        :param mode: ``"pearlorg"`` or ``"pearlgrad"`` (case-insensitive; None: ``default_adaptation_mode``, pearlorg)
-        :param kwargs: ``task``, ``learning_starts``, ``batch_size``, ``train_freq``, ``gradient_steps``,
-            ``learning_rate``, ``deterministic``, ``seed``, ``log_dir``, ``logger``, ``verbose``: see
-            ``sb3_elue.elue.adaptation.adapt``
-        :return: per-episode returns and successes
+        One step of the SAC losses on the test task: meta-training's update with z ~ q(z | c), c a context of
+        ``context_size`` transitions of the task's data, the encoder frozen (no gradient, no step).
         """
-        return adapt(
-            self,
-            env,
-            total_timesteps,
-            mode=mode or self.default_adaptation_mode,
-            modes=PEARL_ADAPTATION_MODES,
-            hooks=PEARL_ADAPTATION_HOOKS,
-            **kwargs,
-        )
+        batch = TaskBatch(*(x[0] for x in buffer.sample_tasks([task_id], batch_size)))
+        with th.no_grad():
+            context = buffer.sample_tasks([task_id], self.context_size).transitions()
+            z = sample_z(*self.encoder.context_posterior(context))
+        self.update_networks(batch, z.expand(batch_size, -1), None, logs)

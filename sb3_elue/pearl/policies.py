@@ -1,6 +1,5 @@
 """PEARLPolicy: the product-of-Gaussians encoder and SAC's actor, twin Q and V on (s, z) (Rakelly et al. 2019)."""
 
-import copy
 from typing import Any
 
 import numpy as np
@@ -9,9 +8,9 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_elue.common.networks import network_archs
 from sb3_elue.common.policies import MetaPolicy
-from sb3_elue.elue.policies import BeliefActor, BeliefCritic, BottleneckNet, check_meta_observation_space
-from sb3_elue.envs.meta_env import CONTRACT_KEYS, NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY
+from sb3_elue.envs.meta_env import NEW_TASK_KEY
 from sb3_elue.pearl.encoder import PosteriorState, ProductOfGaussiansEncoder, sample_z, update_posterior_state
 
 
@@ -39,6 +38,8 @@ class PEARLPolicy(MetaPolicy):
     :param optimizer_kwargs: its keyword arguments
     """
 
+    constructor_attributes = (*MetaPolicy.constructor_attributes, "encoder_arch")
+
     def __init__(
         self,
         observation_space: spaces.Dict,
@@ -52,62 +53,19 @@ class PEARLPolicy(MetaPolicy):
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
     ):
-        state_space = check_meta_observation_space(observation_space)
+        net_arch = [300, 300, 300] if net_arch is None else net_arch  # PEARL's net_size 300, three hidden layers
         super().__init__(
-            observation_space,
-            action_space,
-            optimizer_class=optimizer_class,
-            optimizer_kwargs=optimizer_kwargs,
-            squash_output=True,
+            observation_space, action_space, net_arch, activation_fn, latent_dim, n_critics, optimizer_class, optimizer_kwargs
         )
-        if net_arch is None:
-            net_arch = [300, 300, 300]  # PEARL's net_size 300, three hidden layers
-        arch = net_arch if isinstance(net_arch, dict) else {"pi": net_arch, "qf": net_arch, "vf": net_arch}
-        if set(arch) != {"pi", "qf", "vf"}:
-            raise ValueError(f"net_arch as a dict needs exactly the keys 'pi', 'qf', 'vf', got {sorted(arch)}.")
-        self.net_arch = net_arch
-        self.activation_fn = activation_fn
-        self.latent_dim = latent_dim
+        arch = network_archs(net_arch)
         self.encoder_arch = encoder_arch or [200, 200, 200]  # PEARL's context encoder
-        self.n_critics = n_critics
-        self.obs_dim = int(state_space.shape[0])
-        self.action_dim = int(np.prod(action_space.shape))
-        transition_dim = int(np.prod(observation_space[TRANSITION_KEY].shape))  # type: ignore[arg-type]
-
-        def net_kwargs(key: str) -> dict[str, Any]:
-            # use_bottleneck=False: plain MLPs over (inputs, z); the bottleneck arguments are then unused.
-            return dict(
-                net_arch=arch[key], bottleneck_layer=1, bottleneck_dim=None, activation_fn=activation_fn, use_bottleneck=False
-            )
-
-        self.encoder = ProductOfGaussiansEncoder(transition_dim, latent_dim, self.encoder_arch, activation_fn)
-        self.actor = BeliefActor(self.obs_dim, latent_dim, self.action_dim, **net_kwargs("pi"))
-        self.critic = BeliefCritic(self.obs_dim, latent_dim, self.action_dim, n_critics=n_critics, **net_kwargs("qf"))
-        if arch["vf"] != arch["qf"]:
-            self.critic.v_net = BottleneckNet(self.obs_dim, latent_dim, 1, **net_kwargs("vf"))
-        self.vf_target = copy.deepcopy(self.critic.v_net)
-        self.vf_target.requires_grad_(False)
-
+        self.encoder = ProductOfGaussiansEncoder(self.transition_dim, latent_dim, self.encoder_arch, activation_fn)
+        # use_bottleneck=False: plain MLPs over (inputs, z); the bottleneck arguments are then unused.
+        self.build_actor_critic(
+            latent_dim, arch, bottleneck_layer=1, bottleneck_dim=None, activation_fn=activation_fn, use_bottleneck=False
+        )
         # Three optimizers as PEARL's (policy, Q and V, context); Q and V share one: their losses share no parameters.
         self.make_optimizers((self.actor, self.critic, self.encoder), lr_schedule)
-
-    def _get_constructor_parameters(self) -> dict[str, Any]:
-        data = super()._get_constructor_parameters()
-        data.update(
-            net_arch=self.net_arch,
-            activation_fn=self.activation_fn,
-            latent_dim=self.latent_dim,
-            encoder_arch=self.encoder_arch,
-            n_critics=self.n_critics,
-            optimizer_class=self.optimizer_class,
-            optimizer_kwargs=self.optimizer_kwargs,
-            lr_schedule=self._dummy_schedule,
-        )
-        return data
-
-    def polyak_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
-        """(sources, targets) of the Polyak average: V's parameters into the target V's."""
-        return list(self.critic.v_net.parameters()), list(self.vf_target.parameters())
 
     # ------------------------------------------------------------- posterior
     def posterior_from_observation(
@@ -135,41 +93,8 @@ class PEARLPolicy(MetaPolicy):
             z = th.where(resample, fresh, th.as_tensor(state[3], dtype=th.float32, device=self.device).reshape(n_envs, -1))
         return z, (precision_sum, weighted_sum, count, z)
 
-    # ---------------------------------------------------------------- acting
-    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        return self._predict(obs, deterministic=deterministic)
-
-    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
-        """Action from this observation alone (z from its transition only); ``predict`` carries the state."""
-        assert isinstance(observation, dict)
-        z, _ = self.posterior_from_observation(observation, None, None, deterministic)
-        return self.actor(observation[OBSERVATION_KEY], z, deterministic=deterministic).actions
-
-    def predict(
-        self,
-        observation: np.ndarray | dict[str, np.ndarray],
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """
-        Action and next posterior state. Pass the returned ``state`` back in on the next step (as for a recurrent
-        policy) and ``episode_start`` where an episode begins: the context accumulates over the trial, z is drawn at
-        episode starts. ``observation["new_task"]`` empties the context.
-        """
-        self.set_training_mode(False)
-        if not isinstance(observation, dict) or any(k not in observation for k in CONTRACT_KEYS):
-            raise ValueError(
-                f"PEARLPolicy.predict needs the Dict observation of a MetaTaskEnv with keys {CONTRACT_KEYS}; "
-                f"got {type(observation).__name__}"
-                + (f" with keys {sorted(observation)}" if isinstance(observation, dict) else "")
-            )
-        obs_tensor, vectorized_env = self.obs_to_tensor(observation)
-        assert isinstance(obs_tensor, dict)
-        with th.no_grad():
-            z, new_state = self.posterior_from_observation(obs_tensor, state, episode_start, deterministic)  # type: ignore[arg-type]
-            actions_t = self.actor(obs_tensor[OBSERVATION_KEY], z, deterministic=deterministic).actions
-        actions = self.unscale_action(actions_t.cpu().numpy().reshape((-1, *self.action_space.shape)))  # type: ignore[misc]
-        if not vectorized_env:
-            actions = actions.squeeze(axis=0)
-        return actions, tuple(x.cpu().numpy() for x in new_state)
+    def task_input(
+        self, obs: PyTorchObs, state: Any, episode_start: np.ndarray | None, deterministic: bool
+    ) -> tuple[th.Tensor, tuple[th.Tensor, ...]]:
+        """z (see :meth:`posterior_from_observation`)."""
+        return self.posterior_from_observation(obs, state, episode_start, deterministic)

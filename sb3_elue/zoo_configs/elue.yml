@@ -61,8 +61,8 @@ sb3_elue/ML10:
   policy_kwargs: "dict(net_arch=[256, 256, 256], latent_dim=15, representation_dim=32,
     encoder_arch=dict(f=[300], g=[300]), decoder_arch=[300, 300], bottleneck_layer=2)"
 
-# PEARL's point robot: sb3_elue.demo.POINT_GOAL_HYPERPARAMS (small networks, PEARL's gamma 0.9), which learns in
-# minutes on 2 CPU cores (tests/test_zoo.py checks that the two agree).
+# PEARL's point robot (small networks, PEARL's gamma 0.9), which learns in minutes on 2 CPU cores; the demo, the
+# tests and the benchmarks read this entry (sb3_elue.demo.POINT_GOAL_HYPERPARAMS).
 sb3_elue/PointGoal-v0: &point
   <<: *ml1
   n_timesteps: 10000  # our choice: tests/test_learning.py's budget

@@ -47,8 +47,8 @@ sb3_elue/ML10:
     num_tasks: 40
   learning_starts: 20000  # our choice (ELUE's ML10 value)
 
-# PEARL's point robot: sb3_elue.pearl.PEARL_POINT_GOAL_HYPERPARAMS (small networks, PEARL's gamma 0.9), which learns
-# in minutes on 2 CPU cores (tests/test_pearl.py checks that the two agree).
+# PEARL's point robot (small networks, PEARL's gamma 0.9), which learns in minutes on 2 CPU cores; the tests and the
+# benchmarks read this entry (sb3_elue.demo.PEARL_POINT_GOAL_HYPERPARAMS).
 sb3_elue/PointGoal-v0:
   <<: *pearl
   n_timesteps: 20000  # our choice

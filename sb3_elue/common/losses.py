@@ -1,4 +1,7 @@
-"""The losses and targets of paper section 3.2, one function per equation (see docs/algorithm.md)."""
+"""
+The SAC-v1 losses and targets of ELUE's paper section 3.2, one function per equation (docs/algorithm.md); PEARL uses
+them with beta = 1 and no bottleneck term. And the KL of a diagonal Gaussian to the prior N(0, I), of both encoders.
+"""
 
 import torch as th
 from torch.nn import functional as F
@@ -35,3 +38,8 @@ def q_critic_loss(q_values: list[th.Tensor], target: th.Tensor, log_probs_w: lis
 def v_critic_loss(v_value: th.Tensor, target: th.Tensor, log_prob_w: th.Tensor | None, beta: float) -> th.Tensor:
     """Eq. (V_critic_loss), plus V's bottleneck term."""
     return F.mse_loss(v_value, target) + bottleneck_penalty(log_prob_w, beta)
+
+
+def kl_to_standard_normal(mu: th.Tensor, sigma: th.Tensor) -> th.Tensor:
+    """KL(N(mu, sigma^2) || N(0, I)), summed over the last axis."""
+    return (0.5 * (mu**2 + sigma**2 - 1.0) - th.log(sigma)).sum(dim=-1)

@@ -5,8 +5,9 @@ python -m sb3_elue.adapt -f logs --algo elue --env ID [--exp-id N] --timesteps N
 
 Writes, in DIR: adapt_<mode>.csv (one row per episode: adapt/ keys, SB3's CSV format), adapt_<mode>.png (the
 meta-test learning curve), adapt_modes.png when DIR holds the CSVs of several modes, and the adapted model
-<algo>_adapted_<mode>.zip. The mode a run is named after is the one it ran: a training mode whose run ends within
-the initial sampling runs (and is named) as the algorithm's mode without updates, with a warning.
+<algo>_adapted_<mode>.zip; with --video FILE, a trial of the adapted model on the task as a video. The mode a run
+is named after is the one it ran: a training mode whose run ends within the initial sampling runs (and is named) as
+the algorithm's mode without updates, with a warning.
 """
 
 import argparse
@@ -148,6 +149,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--window", type=int, default=1, help="moving average over episodes in the PNGs (default: 1)")
     parser.add_argument("--no-save", action="store_true", help="do not save the adapted model")
+    parser.add_argument(
+        "--video", default=None, help="also record a trial of the adapted model on the task, to this .mp4 or .gif file"
+    )
+    parser.add_argument("--video-episodes", type=int, default=3, help="episodes in the recorded trial (default: 3)")
     parser.add_argument("--verbose", type=int, default=0, help="1 prints each episode's row (default: 0)")
     return parser
 
@@ -208,6 +213,15 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if not args.no_save:
         written["model"] = os.path.join(args.out, f"{type(model).__name__.lower()}_adapted_{result.mode}.zip")
         model.save(written["model"])
+    if args.video is not None:
+        from sb3_elue.common.video import record_trial_video  # the video extra
+
+        video_env_kwargs = {**env_kwargs, "split": args.split}
+        record_trial_video(
+            model, args.env, args.video, task=args.task, n_episodes=args.video_episodes, seed=args.seed,
+            env_kwargs=video_env_kwargs, deterministic=args.deterministic,
+        )  # fmt: skip
+        written["video"] = args.video
     _print_summary(result, written)
     return {**result.as_dict(), "written": written}
 

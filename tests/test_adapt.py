@@ -203,6 +203,17 @@ def test_adapt_cli_writes_csv_png_and_model(trained, tmp_path, capsys):
     assert "wrote csv" in capsys.readouterr().out
 
 
+def test_adapt_cli_records_the_adapted_model_as_a_video(trained, tmp_path, capsys):
+    from PIL import Image
+
+    video = tmp_path / "trial.gif"
+    common = ["--model", str(trained), "--env", ENV_ID, "--timesteps", "40", "--out", str(tmp_path), "--no-save"]
+    main([*common, "--mode", "inference", "--learning-starts", "20", "--video", str(video), "--video-episodes", "2"])
+    with Image.open(video) as gif:
+        assert gif.n_frames == 2 * (1 + 20), "a frame after the reset and after each step of two 20-step episodes"
+    assert f"wrote video: {video}" in capsys.readouterr().out
+
+
 def test_adapt_cli_help_explains_every_flag(capsys):
     for action in _parser()._actions:
         assert action.help, f"{action.option_strings} has no help"

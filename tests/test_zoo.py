@@ -272,3 +272,16 @@ def test_adapt_cli_takes_a_zoo_run_folder(tmp_path):
     assert result["lengths"] == [15, 15, 15], "the run's max_episode_steps, read from its args.yml"
     overridden = adapt_main([*common, "--mode", "inference", "--no-save", "--env-kwargs", "max_episode_steps:9"])
     assert overridden["lengths"] == [9] * 5, "--env-kwargs update the run's"
+
+
+@pytest.mark.parametrize("option", ["normalize:True", "frame_stack:2"])
+def test_zoo_options_that_break_the_belief_are_refused(tmp_path, option):
+    result = subprocess.run(
+        [sys.executable, "-m", "sb3_elue.zoo", *train_args("-params", option)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode != 0
+    assert "drop 'normalize' / 'frame_stack' from the YAML entry" in result.stderr

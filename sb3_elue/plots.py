@@ -21,6 +21,7 @@ import csv
 import glob
 import json
 import os
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -34,8 +35,7 @@ except ImportError as error:  # pragma: no cover
     raise ImportError("sb3_elue.plots needs matplotlib: pip install sb3-elue[plots]") from error
 
 from sb3_elue.common.evaluation import BeliefMode, MetaEvaluation, single_env, evaluate_meta
-from sb3_elue.envs.metaworld import MetaWorldEnv
-from sb3_elue.envs.point import PointGoalEnv
+from sb3_elue.envs.meta_env import TRAJECTORY_POSITIONS, MetaTaskEnv, family_attribute
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 PathLike = str | os.PathLike
@@ -395,18 +395,36 @@ def plot_meta_test_episodes(
     return save_figure(figure, path)
 
 
-def _positions(env: Any, state: np.ndarray, task: int) -> list[float]:
-    """x, y, z, object x, y, z, goal x, y, z (NaN where the family has none) for the trajectory CSV."""
-    meta = unwrap_meta_env(env)
-    nan3 = [np.nan] * 3
-    if isinstance(meta.env.unwrapped, PointGoalEnv):
-        goal = np.asarray(meta.tasks[task], dtype=float)
-        return [float(state[0]), float(state[1]), np.nan, *nan3, float(goal[0]), float(goal[1]), np.nan]
-    if isinstance(meta.env.unwrapped, MetaWorldEnv):
-        # Meta-World's state: end-effector position [0:3], gripper opening [3], first object's position [4:7].
-        goal = np.asarray(meta.env.unwrapped.sawyer_env._target_pos, dtype=float)  # hidden from the agent
-        return [*map(float, state[0:3]), *map(float, state[4:7]), *map(float, goal)]
-    return [float(state[0]), float(state[1]) if len(state) > 1 else np.nan, np.nan, *nan3, *nan3]
+def _first_coordinates(state: np.ndarray) -> list[float]:
+    return [float(state[0]), float(state[1]) if len(state) > 1 else np.nan, *[np.nan] * (TRAJECTORY_POSITIONS - 2)]
+
+
+def positions_of(meta: MetaTaskEnv) -> Callable[[np.ndarray], list[float]]:
+    """
+    State -> the trajectory CSV's positions (x, y, z of the agent, the object and the goal; NaN where none): the
+    family's ``trajectory_positions`` (``sb3_elue.envs.meta_env.TrajectoryFamily``). A family without one is drawn
+    from the state's first two coordinates, with a warning that says what to add.
+    """
+    positions = family_attribute(meta, "trajectory_positions")
+    family = type(meta.env).__name__
+    if not callable(positions):
+        warnings.warn(
+            f"{family} has no trajectory_positions(state): the trajectory's x and y are the state's first two "
+            "coordinates. Give the family (or a wrapper of it) a trajectory_positions(state) method that returns the "
+            "positions of the agent, the object and the goal (sb3_elue.envs.meta_env.TrajectoryFamily)."
+        )
+        return _first_coordinates
+
+    def checked(state: np.ndarray) -> list[float]:
+        row = [float(x) for x in positions(state)]
+        if len(row) != TRAJECTORY_POSITIONS:
+            raise ValueError(
+                f"{family}.trajectory_positions(state) must give {TRAJECTORY_POSITIONS} numbers (x, y, z of the agent, "
+                f"of the object and of the goal; NaN where there is none), it gave {len(row)}."
+            )
+        return row
+
+    return checked
 
 
 def record_trajectories(
@@ -419,9 +437,10 @@ def record_trajectories(
     deterministic: bool = True,
 ) -> MetaEvaluation:
     """
-    Run :func:`evaluate_meta` and write every visited position to a CSV (columns ``TRAJECTORY_COLUMNS``): the
-    point for PointGoal; the end effector (the paper plots the fingers' centre, a few cm away) and the object for
-    Meta-World; the goal where the env knows it.
+    Run :func:`evaluate_meta` and write every visited position to a CSV (columns ``TRAJECTORY_COLUMNS``), as the
+    family's ``trajectory_positions`` gives them (:func:`positions_of`): the point for PointGoal; the end effector
+    (the paper plots the fingers' centre, a few cm away) and the object for Meta-World; the goal where the env knows
+    it.
 
     :param model: an ELUE model
     :param env: a MetaTaskEnv of held-out tasks (or a DummyVecEnv of one)
@@ -432,14 +451,14 @@ def record_trajectories(
     :param deterministic: deterministic actions
     :return: the evaluation's returns and successes
     """
-    gym_env = single_env(env)
+    positions = positions_of(unwrap_meta_env(single_env(env)))
     rows: list[list[float]] = []
     steps: dict[tuple[int, int], int] = {}
 
     def record(task: int, episode: int, obs: dict[str, np.ndarray]) -> None:
         step = steps.get((task, episode), 0)
         steps[(task, episode)] = step + 1
-        rows.append([task, episode + 1, step, *_positions(gym_env, obs["observation"], task)])
+        rows.append([task, episode + 1, step, *positions(obs["observation"])])
 
     evaluation = evaluate_meta(model, env, n_tasks, episodes_per_task, deterministic, belief, step_callback=record)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)

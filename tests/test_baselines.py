@@ -19,7 +19,6 @@ from sb3_elue import MetaTaskEnv, make_meta_vec_env
 from sb3_elue.baselines import (
     RL2_POINT_GOAL_HYPERPARAMS,
     RL2_POINT_GOAL_N_ENVS,
-    TASK_VECTORS,
     TaskObservedEnv,
     TrialEnv,
     evaluate_trials,
@@ -94,9 +93,13 @@ def test_task_observed_env_point_goal():
         np.testing.assert_allclose(obs[2:], meta.tasks[task])
 
 
-def test_task_vectors_cover_every_built_in_family():
-    families = {PointGoalEnv, PointRotationEnv, HalfCheetahVelEnv, AntFwdBackEnv, HumanoidDirEnv, MetaWorldEnv}
-    assert set(TASK_VECTORS) == families | {HopperRandParamsEnv, Walker2dRandParamsEnv}
+def test_every_built_in_family_has_its_task_vector():
+    """The families say what their tasks are (sb3_elue.envs.meta_env.TaskVectorFamily), next to their env."""
+    dims = {PointGoalEnv: 2, PointRotationEnv: 2, HalfCheetahVelEnv: 1, AntFwdBackEnv: 1, HumanoidDirEnv: 2, MetaWorldEnv: 3}
+    for family, dim in dims.items():
+        assert family.task_vector_dim == dim and callable(family.current_task_vector), family.__name__
+    for family in (HopperRandParamsEnv, Walker2dRandParamsEnv):  # sized by the model: tests/test_rand_params.py
+        assert isinstance(family.task_vector_dim, property) and callable(family.current_task_vector), family.__name__
 
 
 def test_task_observed_env_metaworld_goal():
@@ -121,7 +124,7 @@ class _Unknown(gym.Env):
 
 
 def test_task_observed_env_unknown_family():
-    with pytest.raises(KeyError, match="No task vector for the family _Unknown"):
+    with pytest.raises(KeyError, match=r"No task vector for the family _Unknown.*`current_task_vector\(\)`"):
         TaskObservedEnv(MetaTaskEnv(_Unknown(), [0, 1]))
 
 

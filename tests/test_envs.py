@@ -4,6 +4,7 @@ listing, unknown ids) and rendering.
 """
 
 import importlib.util
+import inspect
 import json
 import pickle
 import subprocess
@@ -34,6 +35,7 @@ from sb3_elue.envs import (
     make_meta_vec_env,
 )
 from sb3_elue.envs.__main__ import main as list_families
+from sb3_elue.envs.registry import _parameter_docs
 from sb3_elue.envs.meta_env import split_transition
 from sb3_elue.envs.metaworld import ML1_ENV_NAMES, make_ml1, make_ml10
 from sb3_elue.envs.mujoco import ANT_DIRECTIONS, make_ant_fwd_back, make_half_cheetah_vel, make_humanoid_dir
@@ -481,6 +483,15 @@ def test_listing_of_one_id_describes_its_arguments(capsys):
     assert "    num_test_tasks=10        size of the test split (PEARL's 10)" in lines  # default and :param: text
     assert list_families(["sb3_elue/PointGoals-v0"]) == 2
     assert "Did you mean 'sb3_elue/PointGoal-v0'" in capsys.readouterr().err
+
+
+def test_every_factory_describes_every_argument():
+    """The factories' docstrings are written by task_family from the shared descriptions and the family's own."""
+    for family in families():
+        docs = _parameter_docs(family.factory())
+        assert all(docs.get(p.name) for p in family.parameters()), family.name
+        assert set(docs) == set(inspect.signature(family.factory()).parameters), family.name
+    assert _parameter_docs(make_point_rotation)["task_seed"] == "seed of the benchmark's angle draw"
 
 
 # ---------------------------------------------------------------- rendering

@@ -2,7 +2,6 @@
 
 from sb3_elue.baselines.evaluation import evaluate_trials
 from sb3_elue.baselines.oracle import (
-    TASK_VECTORS,
     StateObservedEnv,
     TaskObservedEnv,
     TaskVector,
@@ -25,7 +24,6 @@ __all__ = [
     "RL2_DEFAULT_N_ENVS",
     "RL2_POINT_GOAL_HYPERPARAMS",
     "RL2_POINT_GOAL_N_ENVS",
-    "TASK_VECTORS",
     "StateObservedEnv",
     "TaskObservedEnv",
     "TaskVector",

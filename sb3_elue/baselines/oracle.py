@@ -7,7 +7,8 @@ The Oracle: SB3's SAC with the task observed, the upper reference of the benchma
     hyperparams = oracle_hyperparams(zoo_entry("elue", "sb3_elue/PointGoal-v0")[0])  # ELUE's RL settings
     model = SAC("MlpPolicy", env, seed=0, **hyperparams).learn(5_000)
 
-Each family says explicitly what its task vector is (``TASK_VECTORS``): the goal for PointGoal, (cos, sin) of the
+Each family says what its task vector is, next to the family in ``sb3_elue/envs/`` (its ``task_vector_dim`` and
+``current_task_vector()``, ``sb3_elue.envs.meta_env.TaskVectorFamily``): the goal for PointGoal, (cos, sin) of the
 angle for PointRotation, the target velocity for HalfCheetahVel, the direction for AntFwdBack (+1 / -1) and
 HumanoidDir (cos, sin of the angle: continuous across 0 / 2 pi), for HopperRandParams and Walker2dRandParams the
 log-scale exponents u of the four randomised model parameters (``RandParamsTask.vector()``: 41 and 65 dims, from
@@ -25,11 +26,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_elue.baselines.vec_env import make_wrapped_vec_env
-from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
-from sb3_elue.envs.metaworld import MetaWorldEnv
-from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEnv
-from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
-from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
+from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv, family_attribute
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # The arguments of ELUE's that SB3's SAC takes as they are (the Oracle is trained at ELUE's RL settings).
@@ -50,18 +47,6 @@ def oracle_hyperparams(elue_hyperparams: dict[str, Any]) -> dict[str, Any]:
     return hyperparams
 
 
-def current_task(meta: MetaTaskEnv) -> Any:
-    """The task the MetaTaskEnv is on (after a reset)."""
-    if meta.task_id is None:
-        raise RuntimeError("The env has no task before its first reset().")
-    return meta.tasks[meta.task_ids.index(meta.task_id)]
-
-
-def _metaworld_goal(meta: MetaTaskEnv) -> np.ndarray:
-    # Meta-World places the goal at reset from the task's rand_vec (its layout differs per env class): read it there.
-    return np.asarray(meta.env.unwrapped.sawyer_env._target_pos)  # type: ignore[attr-defined]
-
-
 class TaskVector(NamedTuple):
     """How a family's current task becomes part of the observation."""
 
@@ -69,46 +54,32 @@ class TaskVector(NamedTuple):
     fn: Callable[[MetaTaskEnv], np.ndarray]  # the MetaTaskEnv (after a reset) -> the current task's parameters
 
 
-# Family (the inner env's class) -> its task vector.
-TASK_VECTORS: dict[type, TaskVector] = {
-    PointGoalEnv: TaskVector(2, lambda meta: np.asarray(current_task(meta))),
-    PointRotationEnv: TaskVector(2, lambda meta: np.array([np.cos(current_task(meta)), np.sin(current_task(meta))])),
-    HalfCheetahVelEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
-    AntFwdBackEnv: TaskVector(1, lambda meta: np.array([current_task(meta)])),
-    HumanoidDirEnv: TaskVector(2, lambda meta: np.array([np.cos(current_task(meta)), np.sin(current_task(meta))])),
-    HopperRandParamsEnv: TaskVector(HopperRandParamsEnv.task_dim(), lambda meta: current_task(meta).vector()),
-    Walker2dRandParamsEnv: TaskVector(Walker2dRandParamsEnv.task_dim(), lambda meta: current_task(meta).vector()),
-    MetaWorldEnv: TaskVector(3, _metaworld_goal),
-}
-
-
 def task_vector(meta: MetaTaskEnv) -> TaskVector:
     """
-    The entry of ``TASK_VECTORS`` for ``meta``'s family; a clear error for a family without one. The family is the
-    first of ``meta.env`` and the envs it wraps that has an entry (the MuJoCo families are wrappers of Gymnasium's
-    envs), else the innermost env.
+    The task vector of ``meta``'s family, from its ``task_vector_dim`` and ``current_task_vector()`` (on the env
+    ``meta`` holds or a wrapper down its chain); a clear error for a family without them.
     """
-    env = meta.env
-    while type(env) not in TASK_VECTORS and isinstance(env, gym.Wrapper):
-        env = env.env
-    family = type(env)
-    if family not in TASK_VECTORS:
-        known = ", ".join(sorted(cls.__name__ for cls in TASK_VECTORS))
+    dim = family_attribute(meta, "task_vector_dim")
+    current = family_attribute(meta, "current_task_vector")
+    if dim is None or not callable(current):
+        family = type(meta.env).__name__
         raise KeyError(
-            f"No task vector for the family {family.__name__}: the Oracle does not know what its tasks are. Add "
-            f"TASK_VECTORS[{family.__name__}] = TaskVector(dim, lambda meta: <the current task as a vector>) (known: {known})."
+            f"No task vector for the family {family}: the Oracle does not know what its tasks are. Give {family} "
+            "(or a wrapper of it) `task_vector_dim`, the vector's length, and `current_task_vector()`, the current "
+            "task as that many numbers (read after a reset): sb3_elue.envs.meta_env.TaskVectorFamily. Or pass "
+            "TaskObservedEnv(env, vector=TaskVector(dim, lambda meta: ...))."
         )
-    return TASK_VECTORS[family]
+    return TaskVector(int(dim), lambda _: current())
 
 
 class TaskObservedEnv(gym.Wrapper):
     """
-    A MetaTaskEnv with its task visible: ``Box`` observations ``state + task vector`` (``TASK_VECTORS``); an episode
-    is an inner episode (the trial structure of the MetaTaskEnv, which keeps the task for ``episodes_per_task``
-    episodes, is unchanged). ``info`` is the inner env's.
+    A MetaTaskEnv with its task visible: ``Box`` observations ``state + task vector`` (the family's
+    ``current_task_vector()``, see :func:`task_vector`); an episode is an inner episode (the trial structure of the
+    MetaTaskEnv, which keeps the task for ``episodes_per_task`` episodes, is unchanged). ``info`` is the inner env's.
 
-    :param env: a MetaTaskEnv of a family in ``TASK_VECTORS``, possibly wrapped
-    :param vector: the task vector to append (default: the family's entry of ``TASK_VECTORS``)
+    :param env: a MetaTaskEnv of a family with a task vector, possibly wrapped
+    :param vector: the task vector to append (default: the family's own, :func:`task_vector`)
     """
 
     def __init__(self, env: gym.Env, vector: TaskVector | None = None):

@@ -1,8 +1,12 @@
-"""Task-sampling wrapper: the environment contract that lets a belief policy work through SB3's plain API."""
+"""
+Task-sampling wrapper: the environment contract that lets a belief policy work through SB3's plain API, and the
+optional protocol by which a family tells the tools that need it what its tasks are (:class:`TaskVectorFamily`,
+:class:`TrajectoryFamily`).
+"""
 
 import math
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -51,6 +55,52 @@ def _find_set_task(env: gym.Env):
     return set_task
 
 
+class TaskVectorFamily(Protocol):
+    """
+    A family whose current task is a flat vector of parameters: the Oracle (``sb3_elue.baselines.TaskObservedEnv``)
+    appends it to the state. Implemented by the env a :class:`MetaTaskEnv` holds or by any wrapper on its chain
+    (found with :func:`family_attribute`); MetaTaskEnv itself needs only ``set_task``.
+    """
+
+    @property
+    def task_vector_dim(self) -> int:
+        """Length of :meth:`current_task_vector` (a class attribute will do)."""
+        ...
+
+    def current_task_vector(self) -> np.ndarray:
+        """The current task's parameters, ``task_vector_dim`` numbers, read after the reset that started its trial."""
+        ...
+
+
+TRAJECTORY_POSITIONS = 9  # x, y, z of the agent, of the object and of the goal
+
+
+class TrajectoryFamily(Protocol):
+    """
+    A family with a geometry to plot: ``sb3_elue.plots.record_trajectories`` writes one CSV row per observation.
+    Implemented where :class:`TaskVectorFamily` is.
+    """
+
+    def trajectory_positions(self, state: np.ndarray) -> Sequence[float]:
+        """
+        ``TRAJECTORY_POSITIONS`` floats for the state ``state`` of the current task: x, y, z of the agent (e.g. the
+        point, the end effector), of the object it moves and of the goal, NaN where the family has none.
+        """
+        ...
+
+
+def family_attribute(meta: "MetaTaskEnv", name: str) -> Any:
+    """
+    ``name`` of ``meta``'s family: of the env ``meta`` holds, or of the first env down its wrapper chain that has it
+    (the MuJoCo families are ``gym.Wrapper``s of Gymnasium's envs, the point families may be shown in a window
+    wrapper); None where none has it. The caller says what is missing: it knows what the attribute is for.
+    """
+    try:
+        return meta.env.get_wrapper_attr(name)
+    except AttributeError:
+        return None
+
+
 def _finite_box(space: spaces.Box) -> spaces.Box:
     """float32 copy of a Box; degenerate bounds (low >= high, as some of Meta-World's) become unbounded."""
     low = np.asarray(space.low, dtype=np.float32).copy()
@@ -77,7 +127,8 @@ class MetaTaskEnv(gym.Env):
 
     ``info`` carries ``task_id`` (global index of the task in its split), ``episode_in_task`` and ``is_success``.
 
-    :param env: a Gymnasium env with Box observation and action spaces and a ``set_task(task)`` method
+    :param env: a Gymnasium env with Box observation and action spaces and a ``set_task(task)`` method (and, for the
+        Oracle and the trajectory plots, the methods of :class:`TaskVectorFamily` and :class:`TrajectoryFamily`)
     :param tasks: the tasks of this split (anything ``set_task`` accepts)
     :param episodes_per_task: episodes in one trial, i.e. before a new task is sampled
     :param seed: seed of the task sampler (``reset(seed=...)`` reseeds it too)

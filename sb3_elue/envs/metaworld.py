@@ -19,9 +19,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling, _finite_box
-from sb3_elue.envs.rendering import DEFAULT_SIZE, check_render_mode, check_size, render_settings
-from sb3_elue.envs.splits import check_split, take_tasks
+from sb3_elue.envs.factory import FactoryArgs, task_family
+from sb3_elue.envs.meta_env import MetaTaskEnv, _finite_box
+from sb3_elue.envs.rendering import DEFAULT_SIZE, check_render_mode, check_size
 
 # Copy of ``metaworld.ML1.ENV_NAMES`` (metaworld 3.1.1, tests check they agree): the ids are registered from it without
 # importing metaworld.
@@ -129,6 +129,7 @@ class MetaWorldEnv(gym.Env):
 
     # Meta-World's frame rate (80: 5 MuJoCo steps of 2.5 ms per env step)
     metadata: dict[str, Any] = {"render_modes": ["rgb_array", "human"], "render_fps": 80}  # noqa: RUF012
+    task_vector_dim = 3  # the goal position: sb3_elue.envs.meta_env.TaskVectorFamily
 
     def __init__(
         self,
@@ -182,6 +183,19 @@ class MetaWorldEnv(gym.Env):
         env.set_task(task)
         self.env_name = task.env_name
 
+    def _goal(self) -> np.ndarray:
+        # Meta-World places the goal at reset from the task's rand_vec, whose layout differs per env class: read it there.
+        return np.array(self.sawyer_env._target_pos, dtype=float)
+
+    def current_task_vector(self) -> np.ndarray:
+        """The goal position (after the reset that placed it), hidden from the agent."""
+        return self._goal()
+
+    def trajectory_positions(self, state: np.ndarray) -> list[float]:
+        """The end effector, the first object and the goal (``sb3_elue.envs.meta_env.TrajectoryFamily``)."""
+        # Meta-World's state: end-effector position [0:3], gripper opening [3], first object's position [4:7].
+        return [*map(float, state[0:3]), *map(float, state[4:7]), *map(float, self._goal())]
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         # Meta-World ignores reset's seed: the goal and object positions come from the task.
@@ -222,34 +236,29 @@ def _round_robin(tasks: Sequence[Any], env_names: Sequence[str]) -> list[Any]:
     return [group[i] for i in range(max(len(g) for g in by_class)) for group in by_class if i < len(group)]
 
 
-def _make(
-    classes: Mapping[str, type],
-    split: str,
-    tasks: list[Any],
-    episodes_per_task: int,
-    seed: int | None,
-    max_episode_steps: int,
-    task_sampling: TaskSampling,
-    render: dict[str, Any],
-) -> MetaTaskEnv:
-    env = MetaWorldEnv(classes, tasks[0], max_episode_steps=max_episode_steps, **render)
-    return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+def _render_settings(args: FactoryArgs, camera_name: str | None) -> dict[str, Any]:
+    """The rendering arguments of :class:`MetaWorldEnv`, checked before the (slow) benchmark is built."""
+    return dict(args.render_settings("Meta-World"), camera_name=camera_name)
 
 
-def make_ml1(
-    task_name: str,
-    split: str = "train",
-    num_tasks: int | None = 20,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    render_mode: str | None = None,
-    camera_name: str | None = DEFAULT_CAMERA,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+def _meta_world_env(args: FactoryArgs, classes: Mapping[str, type], tasks: list[Any], render: dict[str, Any]) -> MetaTaskEnv:
+    return args.meta_env(MetaWorldEnv(classes, tasks[0], max_episode_steps=args.max_episode_steps, **render), tasks)
+
+
+# What the Meta-World factories take alike: the episode length and the camera.
+_meta_world_family = functools.partial(
+    task_family,
+    max_episode_steps=DEFAULT_EPISODE_STEPS,
+    after="render_mode",
+    docs={
+        "max_episode_steps": "episode length (at most Meta-World's 500)",
+        "camera_name": "the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)",
+    },
+)
+
+
+@_meta_world_family(num_tasks=20, first=("task_name",))
+def make_ml1(args: FactoryArgs, task_name: str, camera_name: str | None = DEFAULT_CAMERA) -> MetaTaskEnv:
     """
     ``sb3_elue/ML1-<task_name>``: one Meta-World task with goal (and object) positions varying across tasks, goal
     hidden. Each split holds 50 tasks; the first ``num_tasks`` are used.
@@ -259,113 +268,46 @@ def make_ml1(
     of an experiment (vary ``seed``).
 
     :param task_name: a Meta-World v3 task, e.g. ``"reach-v3"`` (see ``ML1_ENV_NAMES``)
-    :param split: "train" or "test"
     :param num_tasks: how many of the split's 50 tasks to use (None: all)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of ``metaworld.ML1``, which fixes the task lists
-    :param max_episode_steps: episode length (at most Meta-World's 500)
-    :param task_sampling: "uniform" or "cycle"
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
     _check_ml1_name(task_name)
-    check_split(split)
-    render = _render_settings(render_mode, camera_name, width, height)
-    benchmark = _benchmark(task_name, task_seed)
-    pool = benchmark.train_tasks if split == "train" else benchmark.test_tasks
-    tasks = take_tasks(pool, num_tasks, f"ML1-{task_name}", split)
-    return _make(benchmark.train_classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling, render)
+    render = _render_settings(args, camera_name)
+    benchmark = _benchmark(task_name, args.task_seed)
+    pool = benchmark.train_tasks if args.split == "train" else benchmark.test_tasks
+    tasks = args.take(pool, f"ML1-{task_name}")
+    return _meta_world_env(args, benchmark.train_classes, tasks, render)
 
 
-def _render_settings(render_mode: str | None, camera_name: str | None, width: int, height: int) -> dict[str, Any]:
-    """The rendering arguments of :class:`MetaWorldEnv`, checked before the (slow) benchmark is built."""
-    return dict(render_settings(render_mode, width, height, "Meta-World"), camera_name=camera_name)
+def _make_ml(name: str, args: FactoryArgs, camera_name: str | None) -> MetaTaskEnv:
+    render = _render_settings(args, camera_name)
+    benchmark = _benchmark(name, args.task_seed)
+    classes = benchmark.train_classes if args.split == "train" else benchmark.test_classes
+    pool = benchmark.train_tasks if args.split == "train" else benchmark.test_tasks
+    tasks = args.take(_round_robin(pool, list(classes)), name)
+    return _meta_world_env(args, classes, tasks, render)
 
 
-def _make_ml(
-    name: str,
-    split: str,
-    num_tasks: int | None,
-    episodes_per_task: int,
-    seed: int | None,
-    task_seed: int,
-    max_episode_steps: int,
-    task_sampling: TaskSampling,
-    render: dict[str, Any],
-) -> MetaTaskEnv:
-    check_split(split)
-    benchmark = _benchmark(name, task_seed)
-    classes = benchmark.train_classes if split == "train" else benchmark.test_classes
-    pool = benchmark.train_tasks if split == "train" else benchmark.test_tasks
-    tasks = take_tasks(_round_robin(pool, list(classes)), num_tasks, name, split)
-    return _make(classes, split, tasks, episodes_per_task, seed, max_episode_steps, task_sampling, render)
-
-
-def make_ml10(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    render_mode: str | None = None,
-    camera_name: str | None = DEFAULT_CAMERA,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@_meta_world_family()
+def make_ml10(args: FactoryArgs, camera_name: str | None = DEFAULT_CAMERA) -> MetaTaskEnv:
     """
     ``sb3_elue/ML10``: Meta-World's ML10, 10 env classes for training and 5 others for testing, 50 goal positions
     each, goal hidden. Tasks are ordered class by class in turn, so the first ``num_tasks`` (and each worker's share
     in ``make_meta_vec_env``) cover the classes evenly. Building ML10 takes about 8 s per process (cached after).
 
-    :param split: "train" or "test"
     :param num_tasks: how many tasks to use (None: all, 500 train / 250 test)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of ``metaworld.ML10``, which fixes the task lists
-    :param max_episode_steps: episode length (at most Meta-World's 500)
-    :param task_sampling: "uniform" or "cycle"
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    render = _render_settings(render_mode, camera_name, width, height)
-    return _make_ml("ML10", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling, render)
+    return _make_ml("ML10", args, camera_name)
 
 
-def make_ml45(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    render_mode: str | None = None,
-    camera_name: str | None = DEFAULT_CAMERA,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@_meta_world_family()
+def make_ml45(args: FactoryArgs, camera_name: str | None = DEFAULT_CAMERA) -> MetaTaskEnv:
     """
     ``sb3_elue/ML45``: Meta-World's ML45, 45 env classes for training and 5 others for testing; as
     :func:`make_ml10` otherwise. Building ML45 takes about 30 s per process (cached after).
 
-    :param split: "train" or "test"
     :param num_tasks: how many tasks to use (None: all, 2250 train / 250 test)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of ``metaworld.ML45``, which fixes the task lists
-    :param max_episode_steps: episode length (at most Meta-World's 500)
-    :param task_sampling: "uniform" or "cycle"
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param camera_name: the Meta-World camera frames are rendered from (see :class:`MetaWorldEnv`)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    render = _render_settings(render_mode, camera_name, width, height)
-    return _make_ml("ML45", split, num_tasks, episodes_per_task, seed, task_seed, max_episode_steps, task_sampling, render)
+    return _make_ml("ML45", args, camera_name)

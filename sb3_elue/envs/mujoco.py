@@ -15,9 +15,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling
+from sb3_elue.envs.factory import FactoryArgs, task_family
+from sb3_elue.envs.meta_env import MetaTaskEnv
 from sb3_elue.envs.rendering import DEFAULT_SIZE, render_settings
-from sb3_elue.envs.splits import check_split, take_tasks
 
 DEFAULT_EPISODE_STEPS = 150  # the ELUE paper's episode length
 ANT_DIRECTIONS = (1.0, -1.0)
@@ -26,7 +26,12 @@ HUMANOID_VELOCITY_WEIGHT = 1.25
 
 
 class _TaskRewardWrapper(gym.Wrapper):
-    """A Gymnasium MuJoCo env whose reward is :meth:`task_reward` of its ``info`` for the current task."""
+    """
+    A Gymnasium MuJoCo env whose reward is :meth:`task_reward` of its ``info`` for the current task. The task is one
+    number, and so is its task vector unless a family says otherwise (``sb3_elue.envs.meta_env.TaskVectorFamily``).
+    """
+
+    task_vector_dim = 1
 
     def __init__(
         self,
@@ -45,6 +50,9 @@ class _TaskRewardWrapper(gym.Wrapper):
 
     def set_task(self, task: float) -> None:
         self.task = float(task)
+
+    def current_task_vector(self) -> np.ndarray:
+        return np.array([self.task])
 
     def task_reward(self, info: dict[str, Any]) -> float:
         raise NotImplementedError
@@ -122,6 +130,8 @@ class HumanoidDirEnv(_TaskRewardWrapper):
     :param height: frame height, pixels
     """
 
+    task_vector_dim = 2  # (cos, sin) of the angle: continuous across 0 / 2 pi
+
     def __init__(
         self,
         direction: float = 0.0,
@@ -135,6 +145,9 @@ class HumanoidDirEnv(_TaskRewardWrapper):
     def set_task(self, task: float) -> None:
         super().set_task(task)
         self._direction = np.array([np.cos(self.task), np.sin(self.task)])
+
+    def current_task_vector(self) -> np.ndarray:
+        return self._direction.copy()
 
     def task_reward(self, info: dict[str, Any]) -> float:
         velocity = self._direction[0] * info["x_velocity"] + self._direction[1] * info["y_velocity"]
@@ -151,157 +164,45 @@ def humanoid_dir_tasks(num_tasks: int, task_seed: int) -> np.ndarray:
     return np.random.default_rng(task_seed).uniform(0.0, 2.0 * np.pi, size=num_tasks)
 
 
-def _make_drawn(
-    family: str,
-    env_cls: Callable[..., gym.Env],
-    draw: Callable[[int, int], np.ndarray],
-    split: str,
-    num_tasks: int | None,
-    episodes_per_task: int,
-    seed: int | None,
-    task_seed: int,
-    max_episode_steps: int,
-    task_sampling: TaskSampling,
-    num_train_tasks: int,
-    num_test_tasks: int,
-    render: dict[str, Any],
+def _drawn_family(
+    args: FactoryArgs, family: str, env_cls: Callable[..., gym.Env], draw: Callable[[int, int], np.ndarray]
 ) -> MetaTaskEnv:
-    check_split(split)
-    # Train and test are drawn together, so they never overlap.
-    values = draw(num_train_tasks + num_test_tasks, task_seed)
-    pool = values[:num_train_tasks] if split == "train" else values[num_train_tasks:]
-    tasks = take_tasks([float(v) for v in pool], num_tasks, family, split)
-    env = env_cls(tasks[0], max_episode_steps=max_episode_steps, **render)
-    return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+    render = args.render_settings(family)
+    tasks = [float(v) for v in args.drawn_tasks(draw, family)]
+    return args.meta_env(env_cls(tasks[0], max_episode_steps=args.max_episode_steps, **render), tasks)
 
 
-def make_half_cheetah_vel(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=DEFAULT_EPISODE_STEPS, split_sizes=(40, 10))
+def make_half_cheetah_vel(args: FactoryArgs) -> MetaTaskEnv:
     """
     ``sb3_elue/HalfCheetahVel-v0``. ``task_seed`` fixes the benchmark's target velocities; ``seed`` drives the task
     sampler.
 
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of the benchmark's velocity draw
-    :param max_episode_steps: episode length
-    :param task_sampling: "uniform" or "cycle"
-    :param num_train_tasks: size of the train split
-    :param num_test_tasks: size of the test split
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    family = "HalfCheetahVel"
-    return _make_drawn(
-        family,
-        HalfCheetahVelEnv,
-        half_cheetah_vel_tasks,
-        split,
-        num_tasks,
-        episodes_per_task,
-        seed,
-        task_seed,
-        max_episode_steps,
-        task_sampling,
-        num_train_tasks,
-        num_test_tasks,
-        render_settings(render_mode, width, height, family),
-    )
+    return _drawn_family(args, "HalfCheetahVel", HalfCheetahVelEnv, half_cheetah_vel_tasks)
 
 
-def make_humanoid_dir(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=DEFAULT_EPISODE_STEPS, split_sizes=(40, 10))
+def make_humanoid_dir(args: FactoryArgs) -> MetaTaskEnv:
     """
     ``sb3_elue/HumanoidDir-v0``. ``task_seed`` fixes the benchmark's directions; ``seed`` drives the task sampler.
 
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of the benchmark's direction draw
-    :param max_episode_steps: episode length
-    :param task_sampling: "uniform" or "cycle"
-    :param num_train_tasks: size of the train split
-    :param num_test_tasks: size of the test split
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    family = "HumanoidDir"
-    return _make_drawn(
-        family,
-        HumanoidDirEnv,
-        humanoid_dir_tasks,
-        split,
-        num_tasks,
-        episodes_per_task,
-        seed,
-        task_seed,
-        max_episode_steps,
-        task_sampling,
-        num_train_tasks,
-        num_test_tasks,
-        render_settings(render_mode, width, height, family),
-    )
+    return _drawn_family(args, "HumanoidDir", HumanoidDirEnv, humanoid_dir_tasks)
 
 
-def make_ant_fwd_back(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=DEFAULT_EPISODE_STEPS)
+def make_ant_fwd_back(args: FactoryArgs) -> MetaTaskEnv:
     """
     ``sb3_elue/AntFwdBack-v0``: two tasks, forward (1.0, task id 0) and backward (-1.0, task id 1). The benchmark
     trains and tests on the same two, so its splits cannot be disjoint: ``split`` is checked but selects the same
     tasks, and ``task_seed`` has no effect (it is accepted so that all families take the same arguments).
 
-    :param split: "train" or "test"
     :param num_tasks: 1 (forward only) or 2 (default: both)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: unused (the tasks are fixed)
-    :param max_episode_steps: episode length
-    :param task_sampling: "uniform" or "cycle"
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    check_split(split)
-    render = render_settings(render_mode, width, height, "AntFwdBack")
-    tasks = take_tasks(list(ANT_DIRECTIONS), num_tasks, "AntFwdBack", split)
-    env = AntFwdBackEnv(tasks[0], max_episode_steps=max_episode_steps, **render)
-    return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+    render = args.render_settings("AntFwdBack")
+    tasks = args.take(list(ANT_DIRECTIONS), "AntFwdBack")
+    return args.meta_env(AntFwdBackEnv(tasks[0], max_episode_steps=args.max_episode_steps, **render), tasks)

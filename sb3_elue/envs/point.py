@@ -6,9 +6,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling
+from sb3_elue.envs.factory import FactoryArgs, task_family
+from sb3_elue.envs.meta_env import MetaTaskEnv
 from sb3_elue.envs.rendering import DEFAULT_SIZE, Canvas, check_render_mode, check_size, human_rendering
-from sb3_elue.envs.splits import check_split, take_tasks
 
 GOAL_RADIUS = 0.2  # success (and the sparse reward) within this distance of the goal
 MAX_STEP = 0.1  # largest move per axis and step
@@ -33,6 +33,7 @@ class PointGoalEnv(gym.Env):
 
     # 10 steps a second: a 20-step episode plays in 2 s
     metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 10}  # noqa: RUF012
+    task_vector_dim = 2  # the goal (x, y): sb3_elue.envs.meta_env.TaskVectorFamily
 
     def __init__(
         self,
@@ -63,6 +64,15 @@ class PointGoalEnv(gym.Env):
 
     def set_task(self, goal: Any) -> None:
         self._goal = np.asarray(goal, dtype=np.float32).reshape(2)
+
+    def current_task_vector(self) -> np.ndarray:
+        """The goal (x, y)."""
+        return self._goal.copy()
+
+    def trajectory_positions(self, state: np.ndarray) -> list[float]:
+        """The point and the goal in the plane (``sb3_elue.envs.meta_env.TrajectoryFamily``): no z, no object."""
+        goal = np.asarray(self._goal, dtype=float)
+        return [float(state[0]), float(state[1]), np.nan, np.nan, np.nan, np.nan, float(goal[0]), float(goal[1]), np.nan]
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -103,66 +113,31 @@ def point_goal_tasks(num_tasks: int, task_seed: int) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1).astype(np.float32)
 
 
-def make_point_goal(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    sparse: bool = False,
-    max_episode_steps: int = 20,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 24,
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=20, split_sizes=(40, 24))
+def make_point_goal(args: FactoryArgs, sparse: bool = False) -> MetaTaskEnv:
     """
     ``sb3_elue/PointGoal-v0``. ``task_seed`` fixes the benchmark's task lists (train and test are drawn together,
     so they never overlap); ``seed`` drives the task sampler.
 
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of the benchmark's goal draw
     :param sparse: sparse reward
-    :param max_episode_steps: episode length
-    :param task_sampling: "uniform" or "cycle"
-    :param num_train_tasks: size of the train split
-    :param num_test_tasks: size of the test split
     :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (a window, with pygame)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
-    check_split(split)
-    check_render_mode(render_mode, "PointGoal")
-    goals = point_goal_tasks(num_train_tasks + num_test_tasks, task_seed)
-    pool = goals[:num_train_tasks] if split == "train" else goals[num_train_tasks:]
-    tasks = take_tasks(list(pool), num_tasks, "PointGoal", split)
-    frames = _frame_mode(render_mode)
-    env = PointGoalEnv(tuple(tasks[0]), sparse, max_episode_steps, render_mode=frames, width=width, height=height)
-    return _meta_env(env, render_mode, tasks, split, episodes_per_task, seed, task_sampling)
+    check_render_mode(args.render_mode, "PointGoal")
+    tasks = args.drawn_tasks(point_goal_tasks, "PointGoal")
+    env = PointGoalEnv(tuple(tasks[0]), sparse, args.max_episode_steps, **_frame_settings(args))
+    return args.meta_env(_shown(env, args), tasks)
 
 
-def _frame_mode(render_mode: str | None) -> str | None:
+def _frame_settings(args: FactoryArgs) -> dict[str, Any]:
     """The point envs draw frames; a window shows them, so "human" draws "rgb_array" frames too."""
-    return "rgb_array" if render_mode == "human" else render_mode
+    frames = "rgb_array" if args.render_mode == "human" else args.render_mode
+    return dict(render_mode=frames, width=args.width, height=args.height)
 
 
-def _meta_env(
-    env: gym.Env,
-    render_mode: str | None,
-    tasks: list[Any],
-    split: str,
-    episodes_per_task: int,
-    seed: int | None,
-    task_sampling: TaskSampling,
-) -> MetaTaskEnv:
-    """``env`` as the family's MetaTaskEnv, shown in a window (gymnasium's HumanRendering) for ``"human"``."""
-    shown = human_rendering(env) if render_mode == "human" else env
-    return MetaTaskEnv(shown, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+def _shown(env: gym.Env, args: FactoryArgs) -> gym.Env:
+    """``env``, in a window (gymnasium's HumanRendering) for ``render_mode="human"``."""
+    return human_rendering(env) if args.render_mode == "human" else env
 
 
 class PointRotationEnv(PointGoalEnv):
@@ -179,6 +154,8 @@ class PointRotationEnv(PointGoalEnv):
     :param height: frame height, pixels
     """
 
+    task_vector_dim = 2  # (cos, sin) of the angle: continuous across +-pi
+
     def __init__(
         self,
         angle: float = 0.0,
@@ -192,9 +169,15 @@ class PointRotationEnv(PointGoalEnv):
         self.set_task(angle)
 
     def set_task(self, angle: Any) -> None:
+        # As given: its task vector is computed at the task's own precision (float32 for the built-in tasks).
+        self.task = angle
         self.angle = float(angle)
         cos, sin = np.cos(self.angle), np.sin(self.angle)
         self._rotation = np.array([[cos, -sin], [sin, cos]], dtype=np.float32)
+
+    def current_task_vector(self) -> np.ndarray:
+        """(cos, sin) of the angle."""
+        return np.array([np.cos(self.task), np.sin(self.task)])
 
     def step(self, action: np.ndarray):
         action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
@@ -206,32 +189,16 @@ def point_rotation_tasks(num_tasks: int, task_seed: int) -> np.ndarray:
     return np.random.default_rng(task_seed).uniform(-np.pi, np.pi, size=num_tasks).astype(np.float32)
 
 
-def make_point_rotation(
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = 25,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 24,
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=25, split_sizes=(40, 24))
+def make_point_rotation(args: FactoryArgs) -> MetaTaskEnv:
     """
     ``sb3_elue/PointRotation-v0``: the cheap dynamics-only family (tasks differ in how actions act, not in the reward).
-    Arguments as :func:`make_point_goal`'s; 25-step episodes, so that the goal, 1 away, is reached with time to
-    spare once the angle is known.
+    25-step episodes, so that the goal, 1 away, is reached with time to spare once the angle is known.
+
+    :param task_seed: seed of the benchmark's angle draw
+    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (a window, with pygame)
     """
-    check_split(split)
-    check_render_mode(render_mode, "PointRotation")
-    angles = point_rotation_tasks(num_train_tasks + num_test_tasks, task_seed)
-    pool = angles[:num_train_tasks] if split == "train" else angles[num_train_tasks:]
-    tasks = take_tasks(list(pool), num_tasks, "PointRotation", split)
-    frames = _frame_mode(render_mode)
-    env = PointRotationEnv(
-        angle=float(tasks[0]), max_episode_steps=max_episode_steps, render_mode=frames, width=width, height=height
-    )
-    return _meta_env(env, render_mode, tasks, split, episodes_per_task, seed, task_sampling)
+    check_render_mode(args.render_mode, "PointRotation")
+    tasks = args.drawn_tasks(point_rotation_tasks, "PointRotation")
+    env = PointRotationEnv(angle=float(tasks[0]), max_episode_steps=args.max_episode_steps, **_frame_settings(args))
+    return args.meta_env(_shown(env, args), tasks)

@@ -24,9 +24,9 @@ from typing import ClassVar, NamedTuple
 import gymnasium as gym
 import numpy as np
 
-from sb3_elue.envs.meta_env import MetaTaskEnv, TaskSampling
+from sb3_elue.envs.factory import FactoryArgs, task_family
+from sb3_elue.envs.meta_env import MetaTaskEnv
 from sb3_elue.envs.rendering import DEFAULT_SIZE, render_settings
-from sb3_elue.envs.splits import check_split, take_tasks
 
 DEFAULT_EPISODE_STEPS = 200  # PEARL's max_path_length for these families
 LOG_SCALE_LIMIT = 3.0  # u is uniform in [-LOG_SCALE_LIMIT, LOG_SCALE_LIMIT]
@@ -109,6 +109,15 @@ class _RandParamsEnv(gym.Wrapper):
         """Length of :meth:`RandParamsTask.vector` for this family."""
         return int(sum(np.prod(shape) for shape in cls.param_shapes.values()))
 
+    @property
+    def task_vector_dim(self) -> int:
+        """:meth:`task_dim` (``sb3_elue.envs.meta_env.TaskVectorFamily``)."""
+        return self.task_dim()
+
+    def current_task_vector(self) -> np.ndarray:
+        """The exponents u of the current task, :meth:`RandParamsTask.vector`."""
+        return self.task.vector()
+
     @classmethod
     def default_task(cls) -> RandParamsTask:
         """The task u = 0: the v5 env's own model."""
@@ -150,47 +159,22 @@ ROBOTS: dict[str, tuple[str, type[_RandParamsEnv]]] = {
 }
 
 
-def make_rand_params(
-    robot: str = "hopper",
-    split: str = "train",
-    num_tasks: int | None = None,
-    episodes_per_task: int = 2,
-    seed: int | None = None,
-    task_seed: int = 0,
-    max_episode_steps: int = DEFAULT_EPISODE_STEPS,
-    task_sampling: TaskSampling = "uniform",
-    num_train_tasks: int = 40,
-    num_test_tasks: int = 10,
-    render_mode: str | None = None,
-    width: int = DEFAULT_SIZE,
-    height: int = DEFAULT_SIZE,
-) -> MetaTaskEnv:
+@task_family(max_episode_steps=DEFAULT_EPISODE_STEPS, split_sizes=(40, 10), first=("robot",))
+def make_rand_params(args: FactoryArgs, robot: str = "hopper") -> MetaTaskEnv:
     """
     ``sb3_elue/HopperRandParams-v0`` (``robot="hopper"``) and ``sb3_elue/Walker2dRandParams-v0`` (``"walker2d"``).
     ``task_seed`` fixes the benchmark's parameter draws (train and test drawn together, so they never overlap);
     ``seed`` drives the task sampler.
 
     :param robot: "hopper" or "walker2d"
-    :param split: "train" or "test"
-    :param num_tasks: how many of the split's tasks to use (default: all of them)
-    :param episodes_per_task: episodes per trial
-    :param seed: task-sampler seed
     :param task_seed: seed of the benchmark's parameter draw
     :param max_episode_steps: episode length (PEARL's 200 by default)
-    :param task_sampling: "uniform" or "cycle"
     :param num_train_tasks: size of the train split (PEARL's 40)
     :param num_test_tasks: size of the test split (PEARL's 10)
-    :param render_mode: None, ``"rgb_array"`` (``render()`` returns frames) or ``"human"`` (MuJoCo's window)
-    :param width: frame width, pixels
-    :param height: frame height, pixels
     """
     if robot not in ROBOTS:
         raise ValueError(f"robot must be one of {sorted(ROBOTS)}, got {robot!r}.")
     family, env_cls = ROBOTS[robot]
-    check_split(split)
-    frames = render_settings(render_mode, width, height, family)
-    drawn = env_cls.sample_tasks(num_train_tasks + num_test_tasks, task_seed)
-    pool = drawn[:num_train_tasks] if split == "train" else drawn[num_train_tasks:]
-    tasks = take_tasks(pool, num_tasks, family, split)
-    env = env_cls(tasks[0], max_episode_steps=max_episode_steps, **frames)
-    return MetaTaskEnv(env, tasks, episodes_per_task=episodes_per_task, seed=seed, task_sampling=task_sampling, split=split)
+    frames = args.render_settings(family)
+    tasks = args.drawn_tasks(env_cls.sample_tasks, family)
+    return args.meta_env(env_cls(tasks[0], max_episode_steps=args.max_episode_steps, **frames), tasks)

@@ -74,6 +74,33 @@ EMBEDDING_WIDTHS = {"small": 64, "medium": 128, "large": 300}
 PEARL_ENCODER_ARCHS = {"small": [64, 64], "medium": [128, 128], "large": [200, 200, 200]}  # "large": PEARL's
 
 
+def _convert_rl_params(params: dict[str, Any]) -> dict[str, Any]:
+    """Pop the raw RL values both search spaces share from ``params``; return them as constructor arguments."""
+    meta_batch_size = params.pop("meta_batch_size")
+    # A multiple of meta_batch_size by construction: each task of a meta-batch gets task_batch_size transitions.
+    batch_size = meta_batch_size * params.pop("task_batch_size")
+    return {"gamma": 1.0 - params.pop("one_minus_gamma"), "meta_batch_size": meta_batch_size, "batch_size": batch_size}
+
+
+def _sample_rl_params(trial: optuna.Trial, max_reward_scale: float) -> dict[str, Any]:
+    """The RL values both search spaces draw, first and in this order (a stored study replays them)."""
+    return {
+        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-3, 0.15, log=True),
+        "tau": trial.suggest_float("tau", 1e-3, 0.02, log=True),
+        "reward_scale": trial.suggest_float("reward_scale", 1.0, max_reward_scale, log=True),
+        "meta_batch_size": trial.suggest_categorical("meta_batch_size", [4, 8, 16]),
+        "task_batch_size": trial.suggest_categorical("task_batch_size", [8, 16, 32]),
+    }
+
+
+def _show_derived(trial: optuna.Trial, hyperparams: dict[str, Any]) -> dict[str, Any]:
+    # Shown in the study next to the raw values, as the zoo's samplers do
+    trial.set_user_attr("gamma", hyperparams["gamma"])
+    trial.set_user_attr("batch_size", hyperparams["batch_size"])
+    return hyperparams
+
+
 def convert_elue_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     ELUE keyword arguments from the raw values a trial sampled (``trial.params``). The zoo calls this when it
@@ -83,10 +110,7 @@ def convert_elue_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments of ``ELUE``; ``policy_kwargs`` replaces the YAML's (as for the zoo's own samplers)
     """
     params = dict(sampled_params)
-    meta_batch_size = params.pop("meta_batch_size")
-    # A multiple of meta_batch_size by construction: each task of a meta-batch gets task_batch_size transitions.
-    batch_size = meta_batch_size * params.pop("task_batch_size")
-    gamma = 1.0 - params.pop("one_minus_gamma")
+    rl_params = _convert_rl_params(params)
     width = EMBEDDING_WIDTHS[params.pop("embedding_arch")]
     policy_kwargs = {
         "net_arch": NET_ARCHS[params.pop("net_arch")],
@@ -95,13 +119,7 @@ def convert_elue_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
         "encoder_arch": {"f": [width], "g": [width]},
         "decoder_arch": [width, width],
     }
-    return {
-        **params,
-        "gamma": gamma,
-        "meta_batch_size": meta_batch_size,
-        "batch_size": batch_size,
-        "policy_kwargs": policy_kwargs,
-    }
+    return {**params, **rl_params, "policy_kwargs": policy_kwargs}
 
 
 def sample_elue_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -116,12 +134,7 @@ def sample_elue_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
     :return: keyword arguments of ``ELUE``
     """
     sampled = {
-        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
-        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-3, 0.15, log=True),
-        "tau": trial.suggest_float("tau", 1e-3, 0.02, log=True),
-        "reward_scale": trial.suggest_float("reward_scale", 1.0, 10.0, log=True),
-        "meta_batch_size": trial.suggest_categorical("meta_batch_size", [4, 8, 16]),
-        "task_batch_size": trial.suggest_categorical("task_batch_size", [8, 16, 32]),
+        **_sample_rl_params(trial, max_reward_scale=10.0),
         "max_context": trial.suggest_categorical("max_context", [16, 32, 64, 128]),
         "embedding_train_freq": trial.suggest_categorical("embedding_train_freq", [1, 2, 4]),
         "kl_weight": trial.suggest_float("kl_weight", 0.01, 1.0, log=True),
@@ -131,11 +144,7 @@ def sample_elue_params(trial: optuna.Trial, n_actions: int, n_envs: int, additio
         "embedding_arch": trial.suggest_categorical("embedding_arch", list(EMBEDDING_WIDTHS)),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
     }
-    hyperparams = convert_elue_params(sampled)
-    # Shown in the study next to the raw values, as the zoo's samplers do
-    trial.set_user_attr("gamma", hyperparams["gamma"])
-    trial.set_user_attr("batch_size", hyperparams["batch_size"])
-    return hyperparams
+    return _show_derived(trial, convert_elue_params(sampled))
 
 
 def convert_pearl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
@@ -146,21 +155,13 @@ def convert_pearl_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     :return: keyword arguments of ``PEARL``; ``policy_kwargs`` replaces the YAML's
     """
     params = dict(sampled_params)
-    meta_batch_size = params.pop("meta_batch_size")
-    batch_size = meta_batch_size * params.pop("task_batch_size")
-    gamma = 1.0 - params.pop("one_minus_gamma")
+    rl_params = _convert_rl_params(params)
     policy_kwargs = {
         "net_arch": NET_ARCHS[params.pop("net_arch")],
         "latent_dim": params.pop("latent_dim"),
         "encoder_arch": PEARL_ENCODER_ARCHS[params.pop("encoder_arch")],
     }
-    return {
-        **params,
-        "gamma": gamma,
-        "meta_batch_size": meta_batch_size,
-        "batch_size": batch_size,
-        "policy_kwargs": policy_kwargs,
-    }
+    return {**params, **rl_params, "policy_kwargs": policy_kwargs}
 
 
 def sample_pearl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -175,12 +176,7 @@ def sample_pearl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
     :return: keyword arguments of ``PEARL``
     """
     sampled = {
-        "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
-        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 1e-3, 0.15, log=True),
-        "tau": trial.suggest_float("tau", 1e-3, 0.02, log=True),
-        "reward_scale": trial.suggest_float("reward_scale", 1.0, 100.0, log=True),
-        "meta_batch_size": trial.suggest_categorical("meta_batch_size", [4, 8, 16]),
-        "task_batch_size": trial.suggest_categorical("task_batch_size", [8, 16, 32]),
+        **_sample_rl_params(trial, max_reward_scale=100.0),
         "context_size": trial.suggest_categorical("context_size", [16, 32, 64, 128]),
         "context_buffer_size": trial.suggest_categorical("context_buffer_size", [100, 400, 1000]),
         "kl_weight": trial.suggest_float("kl_weight", 0.01, 1.0, log=True),
@@ -188,10 +184,7 @@ def sample_pearl_params(trial: optuna.Trial, n_actions: int, n_envs: int, additi
         "encoder_arch": trial.suggest_categorical("encoder_arch", list(PEARL_ENCODER_ARCHS)),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCHS)),
     }
-    hyperparams = convert_pearl_params(sampled)
-    trial.set_user_attr("gamma", hyperparams["gamma"])
-    trial.set_user_attr("batch_size", hyperparams["batch_size"])
-    return hyperparams
+    return _show_derived(trial, convert_pearl_params(sampled))
 
 
 def register() -> None:

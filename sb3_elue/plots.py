@@ -34,7 +34,7 @@ try:
 except ImportError as error:  # pragma: no cover
     raise ImportError("sb3_elue.plots needs matplotlib: pip install sb3-elue[plots]") from error
 
-from sb3_elue.common.evaluation import BeliefMode, MetaEvaluation, single_env, evaluate_meta
+from sb3_elue.common.evaluation import BeliefMode, MetaEvaluation, evaluate_meta, single_env
 from sb3_elue.envs.meta_env import TRAJECTORY_POSITIONS, MetaTaskEnv, family_attribute
 from sb3_elue.envs.vec_env import unwrap_meta_env
 

@@ -2,7 +2,6 @@
 
 import pytest
 import torch as th
-
 from tiny import ALGORITHMS, TINY_ELUE, TINY_PEARL, TinyAlgorithm
 
 

@@ -8,6 +8,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.logger import configure
+from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, MetaTaskEnv, make_meta_vec_env
 from sb3_elue.adapt import _parser, load_for_adaptation, main, parse_env_kwargs
@@ -20,7 +21,6 @@ from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy
 from sb3_elue.elue.metaworld_agent import MetaWorldAgent
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
 from sb3_elue.envs.point import PointGoalEnv, point_goal_tasks
-from tiny import ENV_ID, TINY
 
 # A fifth of the demo's meta-training (test_learning.py checks that the full one beats the prior belief): enough for
 # the belief to steer the policy and for fine-tuning to have something to improve.

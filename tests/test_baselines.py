@@ -13,6 +13,7 @@ from gymnasium import spaces
 from rl_zoo3.utils import get_wrapper_class
 from sb3_contrib import RecurrentPPO
 from stable_baselines3 import SAC
+from tiny import ENV_ID
 
 import sb3_elue
 from sb3_elue import MetaTaskEnv, make_meta_vec_env
@@ -32,8 +33,6 @@ from sb3_elue.envs.mujoco import AntFwdBackEnv, HalfCheetahVelEnv, HumanoidDirEn
 from sb3_elue.envs.point import PointGoalEnv, PointRotationEnv
 from sb3_elue.envs.rand_params import HopperRandParamsEnv, Walker2dRandParamsEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
-
-from tiny import ENV_ID
 
 ROOT = Path(__file__).resolve().parents[1]
 N_TEST_TASKS = 10

@@ -14,10 +14,10 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import SubprocVecEnv
+from tiny import ENV_ID
 
 from sb3_elue import make_meta_vec_env
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
-from tiny import ENV_ID
 
 SPACES_ERROR = r"(?s)another observation space.*model's observation space.*env's"
 

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch as th
+from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
 from sb3_elue.elue.embedding import embedding_loss
-from tiny import ENV_ID, TINY
 
 ROOT = Path(__file__).resolve().parents[1]
 

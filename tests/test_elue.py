@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
+from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
-from tiny import ENV_ID, TINY
 
 
 def parameters(model) -> th.Tensor:

@@ -35,11 +35,11 @@ from sb3_elue.envs import (
     make_meta_vec_env,
 )
 from sb3_elue.envs.__main__ import main as list_families
-from sb3_elue.envs.registry import _parameter_docs
 from sb3_elue.envs.meta_env import split_transition
 from sb3_elue.envs.metaworld import ML1_ENV_NAMES, make_ml1, make_ml10
 from sb3_elue.envs.mujoco import ANT_DIRECTIONS, make_ant_fwd_back, make_half_cheetah_vel, make_humanoid_dir
 from sb3_elue.envs.point import PointGoalEnv, make_point_goal, make_point_rotation
+from sb3_elue.envs.registry import _parameter_docs
 
 EPISODE_STEPS = 15  # short episodes keep the contract checks fast
 

@@ -12,10 +12,10 @@ from gymnasium import spaces
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.callbacks import BaseCallback
+from tiny import TINY
 
 from sb3_elue import ELUE, MultiTaskReplayBuffer, make_meta_vec_env
 from sb3_elue.envs import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, MetaTaskEnv
-from tiny import TINY
 
 ACTION_HIGH = 2.0  # not 1: MetaTaskEnv and SB3 store actions normalised to [-1, 1]
 FUZZ = settings(max_examples=100, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])

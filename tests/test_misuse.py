@@ -5,9 +5,9 @@ import warnings
 
 import pytest
 from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
+from tiny import ENV_ID
 
 from sb3_elue import MetaEvalCallback, make_meta_vec_env
-from tiny import ENV_ID
 
 
 def env():

@@ -11,6 +11,7 @@ import pytest
 import torch as th
 import yaml
 from rl_zoo3.utils import ALGOS
+from tiny import ENV_ID, PEARL_TINY
 
 from sb3_elue import PEARL, PEARLPolicy, make_meta_vec_env
 from sb3_elue.common.evaluation import evaluate_meta
@@ -18,7 +19,6 @@ from sb3_elue.demo import PEARL_POINT_GOAL_HYPERPARAMS
 from sb3_elue.hyperparams import ZOO_CONFIGS
 from sb3_elue.pearl.buffers import PEARLReplayBuffer
 from sb3_elue.zoo import convert_pearl_params, register, sample_pearl_params
-from tiny import ENV_ID, PEARL_TINY
 
 ZOO_KEYS = {"n_timesteps", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "frame_stack", "callback"}
 LEARNING_STEPS = 6000

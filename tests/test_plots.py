@@ -5,6 +5,7 @@ import csv
 
 import numpy as np
 import pytest
+from tiny import TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.evaluation import MetaEvaluation
@@ -21,7 +22,6 @@ from sb3_elue.plots import (
     read_monitor,
     record_trajectories,
 )
-from tiny import TINY
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

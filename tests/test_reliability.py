@@ -21,12 +21,12 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.logger import KVWriter, Logger
+from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, MultiTaskReplayBuffer, make_meta_vec_env
 from sb3_elue.common.save_util import METADATA_NAME, get_rng_state
 from sb3_elue.envs import MetaTaskEnv
 from sb3_elue.envs.point import PointGoalEnv
-from tiny import ENV_ID, TINY
 
 N_ENVS = 2
 STOP, MORE = 100, 60  # the run is checkpointed (or stopped) after STOP steps, then goes on for MORE

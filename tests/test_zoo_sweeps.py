@@ -12,10 +12,10 @@ from pathlib import Path
 import optuna
 import pytest
 import sqlalchemy
+from test_zoo import RUN_NAME, train_args, zoo
 
 from sb3_elue import ELUE
 from sb3_elue.zoo import convert_elue_params, create_study
-from test_zoo import RUN_NAME, train_args, zoo
 
 POSTGRES_URL = os.environ.get("SB3_ELUE_TEST_POSTGRES_URL")
 FINISHED = {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}

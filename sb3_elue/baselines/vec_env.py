@@ -6,7 +6,7 @@ from typing import Any
 import gymnasium as gym
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_elue.envs.vec_env import make_registered_env, make_meta_vec_env
+from sb3_elue.envs.vec_env import make_meta_vec_env, make_registered_env
 
 
 def make_wrapped_vec_env(

@@ -8,7 +8,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_elue.common.evaluation import MetaEvaluation, single_env, evaluate_meta, warn_if_train_split
+from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta, single_env, warn_if_train_split
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # The episodes of a trial that get their own keys: the paper's figures plot the first and the third.

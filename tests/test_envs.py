@@ -501,6 +501,22 @@ def check_frame(frame: Any, height: int = 48, width: int = 64) -> np.ndarray:
     return frame
 
 
+def test_mujoco_frames_render_headless_without_mujoco_gl():
+    """MuJoCo's default backend (glfw) aborts the process without a display: the families fall back to EGL."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
+    code = (
+        "import gymnasium as gym, os, sb3_elue\n"
+        "e = gym.make('sb3_elue/HalfCheetahVel-v0', render_mode='rgb_array', width=64, height=48, num_tasks=2)\n"
+        "e.reset(seed=0)\n"
+        "print(e.render().shape, os.environ['MUJOCO_GL'])"
+    )
+    result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert result.stdout.strip() == "(48, 64, 3) egl"
+
+
 @pytest.mark.parametrize("env_id", [*NON_METAWORLD_IDS, "sb3_elue/ML1-reach-v3"])
 def test_rgb_array_frames(env_id):
     env = gym.make(env_id, render_mode="rgb_array", width=64, height=48, num_tasks=2, max_episode_steps=5)

@@ -48,6 +48,10 @@ def check_render_mode(render_mode: str | None, family: str, mujoco: bool = False
     if render_mode not in RENDER_MODES:
         raise ValueError(f"{family} renders with render_mode in {RENDER_MODES} (or None), got {render_mode!r}.")
     if render_mode != "human":
+        if mujoco and "MUJOCO_GL" not in os.environ and not display_available():
+            # MuJoCo's default backend (glfw) needs a display and aborts the process without one; EGL renders
+            # offscreen on any machine with a GPU driver or Mesa. An explicit MUJOCO_GL is left as the user set it.
+            os.environ["MUJOCO_GL"] = "egl"
         return render_mode
     instead = (
         "use render_mode='rgb_array' (env.render() returns frames; sb3_elue.common.video.record_trial_video writes a "

@@ -8,9 +8,9 @@ Both learn on ML1-reach-v3 data (obs 39, action 4): SAC on the state alone, ELUE
 """
 
 import argparse
-from collections.abc import Callable
 import json
 import time
+from collections.abc import Callable
 
 import gymnasium as gym
 import numpy as np

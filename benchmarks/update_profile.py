@@ -14,8 +14,8 @@ from collections import defaultdict
 from collections.abc import Callable
 
 import torch as th
-from torch.utils.flop_counter import FlopCounterMode
 from throughput import add_timing_arguments, apply_timing_arguments, collected_models
+from torch.utils.flop_counter import FlopCounterMode
 
 PHASES = {
     "_embedding_step": "embedding step",

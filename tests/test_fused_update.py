@@ -4,13 +4,13 @@ losses, gradients and updated parameters (the Q networks' too) on a fixed batch,
 import numpy as np
 import pytest
 import torch as th
+from tiny import ENV_ID, TINY
 from torch import nn
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.networks import EnsembleLinear
 from sb3_elue.common.train_logs import new_train_logs
 from sb3_elue.elue.policies import NetworkBeliefs
-from tiny import ENV_ID, TINY
 
 
 class NoiseStream:

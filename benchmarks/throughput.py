@@ -2,9 +2,11 @@
 
     python benchmarks/throughput.py                      # CPU, batch 256, [256, 256]
     python benchmarks/throughput.py --device cuda --batch-sizes 256 1024
+    python benchmarks/throughput.py --batch-sizes 4096 5120 --meta-batch-sizes 16 20 --steps 10 --autocast bf16
 
 ELUE's figure includes its embedding step at the default frequency (one per ``embedding_train_freq`` RL steps).
-Both learn on ML1-reach-v3 data (obs 39, action 4): SAC on the state alone, ELUE on the meta env.
+Both learn on ML1-reach-v3 data (obs 39, action 4): SAC on the state alone, ELUE on the meta env. With
+``--autocast bf16`` a third model, ELUE(autocast="bf16") with the same weights and data, is timed beside the two.
 """
 
 import argparse
@@ -45,7 +47,7 @@ def apply_timing_arguments(parser: argparse.ArgumentParser, args: argparse.Names
     return CLOCKS[args.clock]
 
 
-def collected_models(batch_size: int, collect: int, device: str) -> tuple[SAC, ELUE]:
+def collected_models(batch_size: int, collect: int, device: str, meta_batch_size: int = 16) -> tuple[SAC, ELUE]:
     """SAC and ELUE with widths [256, 256], each after ``collect`` random steps of ML1-reach-v3 (no update yet)."""
     sac = SAC(
         "MlpPolicy",
@@ -56,19 +58,28 @@ def collected_models(batch_size: int, collect: int, device: str) -> tuple[SAC, E
         device=device,
         seed=0,
     )
+    sac.learn(collect)  # random actions only: learning_starts == collect
+    return sac, collected_elue(batch_size, collect, device, meta_batch_size)
+
+
+def collected_elue(batch_size: int, collect: int, device: str, meta_batch_size: int = 16, autocast: str | None = None) -> ELUE:
+    """ELUE with widths [256, 256] after ``collect`` random steps of ML1-reach-v3 (seed 0: the same data each time)."""
+    # passed only when set, so that the script also times code from before the option (a "before" checkout)
+    options = {} if autocast is None else {"autocast": autocast}
     elue = ELUE(
         "BeliefPolicy",
         make_meta_vec_env(ENV_ID, seed=0),
         batch_size=batch_size,
+        meta_batch_size=meta_batch_size,
         learning_starts=collect,
         initial_embedding_steps=10,
         policy_kwargs=dict(net_arch=NET_ARCH),
         device=device,
         seed=0,
+        **options,
     )
-    for model in (sac, elue):
-        model.learn(collect)  # random actions only: learning_starts == collect
-    return sac, elue
+    elue.learn(collect)
+    return elue
 
 
 def updates_per_second(model, batch_size: int, steps: int, repeats: int, clock=time.perf_counter) -> float:
@@ -87,41 +98,68 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda, auto)")
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[256])
+    parser.add_argument(
+        "--meta-batch-sizes", type=int, nargs="+", default=None, help="ELUE's tasks per batch, one per batch size (16)"
+    )
     parser.add_argument("--steps", type=int, default=100, help="gradient steps per timed repetition")
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per algorithm (median reported)")
     parser.add_argument("--collect", type=int, default=6000, help="random environment steps collected first (about 20 trials)")
+    parser.add_argument("--autocast", choices=["bf16"], default=None, help="also time ELUE(autocast=...)")
     add_timing_arguments(parser)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
     clock = apply_timing_arguments(parser, args)
+    meta_batch_sizes = args.meta_batch_sizes or [16] * len(args.batch_sizes)
+    if len(meta_batch_sizes) != len(args.batch_sizes):
+        parser.error("--meta-batch-sizes needs one value per batch size")
 
     results = []
-    for batch_size in args.batch_sizes:
-        sac, elue = collected_models(batch_size, args.collect, args.device)
-        # Interleave the two so that load on the machine hits both alike.
-        sac_rates, elue_rates = [], []
-        for _ in range(args.repeats):
-            sac_rates.append(updates_per_second(sac, batch_size, args.steps, 1, clock))
-            elue_rates.append(updates_per_second(elue, batch_size, args.steps, 1, clock))
-        row = {
-            "device": str(elue.device),
-            "batch_size": batch_size,
-            "net_arch": NET_ARCH,
-            "threads": th.get_num_threads(),
-            "clock": args.clock,
-            "sac_updates_per_s": float(np.median(sac_rates)),
-            "elue_updates_per_s": float(np.median(elue_rates)),
-        }
-        row["ratio"] = row["elue_updates_per_s"] / row["sac_updates_per_s"]
+    for batch_size, meta_batch_size in zip(args.batch_sizes, meta_batch_sizes, strict=True):
+        row = measure(args, clock, batch_size, meta_batch_size)
         results.append(row)
-        print(
-            f"device={row['device']} batch={batch_size} net_arch={NET_ARCH}: SAC {row['sac_updates_per_s']:.1f} upd/s, "
-            f"ELUE {row['elue_updates_per_s']:.1f} upd/s, ratio ELUE/SAC {row['ratio']:.2f}",
-            flush=True,
+        line = (
+            f"device={row['device']} batch={batch_size} meta_batch={meta_batch_size} net_arch={NET_ARCH}: "
+            f"SAC {row['sac_updates_per_s']:.1f} upd/s, ELUE {row['elue_updates_per_s']:.1f} upd/s, "
+            f"ratio ELUE/SAC {row['ratio']:.2f}"
         )
+        if args.autocast:
+            line += (
+                f"; ELUE {args.autocast} {row['elue_autocast_updates_per_s']:.1f} upd/s, "
+                f"{row['autocast_speedup']:.2f}x fp32 ELUE, ratio to SAC {row['autocast_ratio']:.2f}"
+            )
+        print(line, flush=True)
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
+
+
+def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: int, meta_batch_size: int) -> dict:
+    """Median updates per second of SAC, ELUE (and ELUE under autocast) at one batch size, interleaved."""
+    sac, elue = collected_models(batch_size, args.collect, args.device, meta_batch_size)
+    models = {"sac": sac, "elue": elue}
+    if args.autocast:
+        # the same seed and data, so the same weights: only the precision differs
+        models["elue_autocast"] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, args.autocast)
+    # Interleave the models so that load on the machine hits them alike.
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for _ in range(args.repeats):
+        for name, model in models.items():
+            rates[name].append(updates_per_second(model, batch_size, args.steps, 1, clock))
+    row = {
+        "device": str(elue.device),
+        "batch_size": batch_size,
+        "meta_batch_size": meta_batch_size,
+        "net_arch": NET_ARCH,
+        "threads": th.get_num_threads(),
+        "clock": args.clock,
+        **{f"{name}_updates_per_s": float(np.median(values)) for name, values in rates.items()},
+    }
+    row["ratio"] = row["elue_updates_per_s"] / row["sac_updates_per_s"]
+    if args.autocast:
+        row["autocast"] = args.autocast
+        row["autocast_speedup"] = row["elue_autocast_updates_per_s"] / row["elue_updates_per_s"]
+        row["autocast_ratio"] = row["elue_autocast_updates_per_s"] / row["sac_updates_per_s"]
+    return row
 
 
 if __name__ == "__main__":

@@ -346,11 +346,33 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         :return: a :class:`TaskBatch` of tensors ``[len(task_ids), n_per_task, ...]`` on ``self.device``
         """
         slots = self._slots_of(task_ids)
+        obs, actions, next_obs, rewards, dones = self._gather(
+            slots[:, None] * self.buffer_size + self._sample_rows(slots, n_per_task)
+        )
+        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in (obs, actions, next_obs, rewards, dones)))
+
+    def sample_task_prefixes(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
+        """
+        The first ``lengths[i]`` of the ``n_per_task`` transitions that :meth:`sample_tasks` would sample for task i
+        (the same random draws), as one flat batch in task order: contexts of k_i <= ``n_per_task`` transitions
+        without gathering, then masking, the rest.
+
+        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
+        :param n_per_task: transitions drawn per task
+        :param lengths: transitions kept per task, each in [0, n_per_task]
+        :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
+        """
+        slots = self._slots_of(task_ids)
+        rows = self._sample_rows(slots, n_per_task)
+        keep = np.arange(n_per_task) < np.asarray(lengths).reshape(-1, 1)
+        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
+
+    def _sample_rows(self, slots: np.ndarray, n_per_task: int) -> np.ndarray:
+        """Rows [len(slots), n_per_task] drawn uniformly with replacement within each slot's ring."""
         sizes = self._sizes[slots][:, None]
         # floor(u * size) with u ~ U[0, 1): uniform over each ring's rows, ~3x faster than randint with array bounds
-        rows = np.minimum((np.random.random((len(slots), n_per_task)) * sizes).astype(np.int64), sizes - 1)
-        obs, actions, next_obs, rewards, dones = self._gather(slots[:, None] * self.buffer_size + rows)
-        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in (obs, actions, next_obs, rewards, dones)))
+        return np.minimum((np.random.random((len(slots), n_per_task)) * sizes).astype(np.int64), sizes - 1)
 
     def _gather(self, flat: np.ndarray) -> tuple[np.ndarray, ...]:
         """

@@ -3,6 +3,8 @@ The SAC-v1 losses and targets of ELUE's paper section 3.2, one function per equa
 them with beta = 1 and no bottleneck term. And the KL of a diagonal Gaussian to the prior N(0, I), of both encoders.
 """
 
+from collections.abc import Sequence
+
 import torch as th
 from torch.nn import functional as F
 
@@ -29,10 +31,22 @@ def v_target(min_q: th.Tensor, log_prob: th.Tensor, beta: float) -> th.Tensor:
     return min_q - beta * log_prob
 
 
-def q_critic_loss(q_values: list[th.Tensor], target: th.Tensor, log_probs_w: list[th.Tensor | None], beta: float) -> th.Tensor:
-    """Eq. (Q_critic_loss) for each Q network, plus each one's own bottleneck term."""
-    losses = [F.mse_loss(q, target) + bottleneck_penalty(log_p, beta) for q, log_p in zip(q_values, log_probs_w, strict=True)]
-    return th.stack(losses).sum()
+def q_critic_loss(
+    q_values: th.Tensor, target: th.Tensor, log_probs_w: th.Tensor | Sequence[None] | None, beta: float
+) -> th.Tensor:
+    """
+    Eq. (Q_critic_loss) for each Q network, plus each one's own bottleneck term, summed over the networks.
+
+    :param q_values: every Q network's values [n_critics, B, 1]
+    :param target: Q_hat [B, 1]
+    :param log_probs_w: each network's log p(w) [n_critics, B, 1] (None, or Nones, without a bottleneck)
+    """
+    # sum_j mean_B (Q_j - Q_hat)^2 is n_critics times the mean over all rows: one reduction for all networks
+    n_critics = q_values.shape[0]
+    loss = n_critics * (q_values - target).square().mean()
+    if isinstance(log_probs_w, th.Tensor):
+        loss = loss + (n_critics * beta) * log_probs_w.mean()
+    return loss
 
 
 def v_critic_loss(v_value: th.Tensor, target: th.Tensor, log_prob_w: th.Tensor | None, beta: float) -> th.Tensor:

@@ -3,6 +3,7 @@ What ELUE and PEARL share on top of SB3's OffPolicyAlgorithm: meta-batches of ta
 collection, the SAC-v1 update step of pi, Q and V, and meta-test adaptation (``adapt``) with its per-algorithm steps.
 """
 
+import contextlib
 import warnings
 from typing import Any, ClassVar, TypeVar
 
@@ -16,6 +17,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize, unwrap_vec_wrapper
 from torch import nn
+from torch.optim.adam import adam as functional_adam
 
 from sb3_elue.common.adaptation import AdaptationMode, AdaptationResult, adapt, check_spaces
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
@@ -35,6 +37,77 @@ def check_meta_batch(batch_size: int, meta_batch_size: int) -> None:
             f"batch_size ({batch_size}) must be a positive multiple of meta_batch_size ({meta_batch_size}): "
             "each task of the meta-batch gets batch_size // meta_batch_size transitions."
         )
+
+
+# The names of the mixed-precision modes (``autocast``) and the dtype each runs the matmuls in
+AUTOCAST_DTYPES = {"bf16": th.bfloat16}
+
+
+def check_autocast(autocast: str | None) -> None:
+    """``autocast`` is None (fp32) or a name of ``AUTOCAST_DTYPES``."""
+    if autocast is not None and autocast not in AUTOCAST_DTYPES:
+        raise ValueError(
+            f"autocast must be None (fp32 throughout) or one of {sorted(AUTOCAST_DTYPES)} (the networks' matmuls in "
+            f"that dtype, fp32 weights and losses), got {autocast!r}."
+        )
+
+
+# The hyperparameters of an Adam group that fused_adam_step needs equal across groups, and the values it handles
+ADAM_SHARED_KEYS = ("lr", "betas", "eps", "weight_decay")
+ADAM_REQUIRED = {"fused": True, "amsgrad": False, "maximize": False, "capturable": False, "differentiable": False}
+
+
+def fused_adam_step(optimizers: list[th.optim.Optimizer]) -> bool:
+    """
+    The step of several fused Adam optimizers as ONE fused kernel over all their parameters (the same per-element
+    update as each optimizer's own step: Adam's state is per parameter), which saves each optimizer's Python
+    overhead (about 0.25 ms a step on the CPU) and, on a GPU, kernel launches. Returns False, having done nothing,
+    unless every optimizer is a ``torch.optim.Adam`` with ``fused=True``, float learning rates and the same
+    hyperparameters in every group, and no step hooks, and every parameter with a gradient already has its state
+    (the first step goes through ``Optimizer.step``, which creates it).
+    """
+    params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+    first = optimizers[0].param_groups[0]
+    for optimizer in optimizers:
+        if type(optimizer) is not th.optim.Adam or getattr(optimizer, "grad_scale", None) is not None:
+            return False
+        if getattr(optimizer, "_optimizer_step_pre_hooks", None) or getattr(optimizer, "_optimizer_step_post_hooks", None):
+            return False  # hooks run around Optimizer.step, which this bypasses
+        for group in optimizer.param_groups:
+            if any(group.get(key) != value for key, value in ADAM_REQUIRED.items()) or group.get("decoupled_weight_decay"):
+                return False
+            if isinstance(group["lr"], th.Tensor) or any(group[key] != first[key] for key in ADAM_SHARED_KEYS):
+                return False
+            for p in group["params"]:
+                if p.grad is None:
+                    continue
+                state = optimizer.state.get(p)
+                if not state:
+                    return False
+                params.append(p)
+                grads.append(p.grad)
+                exp_avgs.append(state["exp_avg"])
+                exp_avg_sqs.append(state["exp_avg_sq"])
+                steps.append(state["step"])
+    beta1, beta2 = first["betas"]
+    with th.no_grad():
+        functional_adam(
+            params,
+            grads,
+            exp_avgs,
+            exp_avg_sqs,
+            [],
+            steps,
+            fused=True,
+            amsgrad=False,
+            beta1=beta1,
+            beta2=beta2,
+            lr=first["lr"],
+            weight_decay=first["weight_decay"],
+            eps=first["eps"],
+            maximize=False,
+        )
+    return True
 
 
 # VecEnv wrappers that change the observation apart from the transition inside it (or the reward apart from the
@@ -100,6 +173,8 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
     actor: BeliefActor
     critic: BeliefCritic
     _policy_state: tuple[np.ndarray, ...] | None = None
+    # mixed precision of the updates: None (fp32) or a name of AUTOCAST_DTYPES (set by the algorithms that offer it)
+    autocast: str | None = None
 
     def __init__(
         self,
@@ -315,17 +390,31 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
         tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
         return tasks, self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
 
+    def _autocast(self) -> contextlib.AbstractContextManager:
+        """
+        ``torch.autocast`` in the dtype of ``self.autocast`` on this device, or nothing (fp32). The forward passes
+        of the updates run inside it; backward follows the dtypes of the forward, the weights and Adam stay fp32.
+        """
+        if self.autocast is None:
+            return contextlib.nullcontext()
+        return th.autocast(self.device.type, dtype=AUTOCAST_DTYPES[self.autocast])
+
     def _optimize(self, modules: list[nn.Module], loss: th.Tensor) -> None:
-        """One backward of ``loss``, then each module's own optimizer step, its gradient clipped first."""
+        """
+        One backward of ``loss``, then each module's own optimizer step, its gradient clipped first; the steps run
+        as one fused kernel where the optimizers allow it (:func:`fused_adam_step`).
+        """
         optimizers: list[th.optim.Optimizer] = [module.optimizer for module in modules]  # type: ignore[misc]
         for optimizer in optimizers:
             optimizer.zero_grad()
         loss.backward()
-        for optimizer in optimizers:
-            if self.max_grad_norm is not None:
+        if self.max_grad_norm is not None:
+            for optimizer in optimizers:
                 params = [p for group in optimizer.param_groups for p in group["params"]]
                 th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
-            optimizer.step()
+        if not fused_adam_step(optimizers):
+            for optimizer in optimizers:
+                optimizer.step()
 
     def _apply_update(self, modules: list[nn.Module], loss: th.Tensor, logs: TrainLogs, **logged: th.Tensor) -> None:
         """

@@ -10,6 +10,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
+from torch.nn import functional as F
 
 from sb3_elue.envs.meta_env import CONTRACT_KEYS, OBSERVATION_KEY
 
@@ -18,6 +19,8 @@ NETWORK_KEYS = ("pi", "qf", "vf")
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # as SB3's SAC actor
 HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
+# Layers with at most this many outputs stay fp32 under autocast (mlp_forward)
+NARROW_OUTPUT = 16
 BottleneckReduction = Literal["sum", "mean"]
 BOTTLENECK_REDUCTIONS = ("sum", "mean")
 
@@ -35,15 +38,30 @@ def check_meta_observation_space(observation_space: spaces.Space) -> spaces.Box:
     return state_space
 
 
-def squashed_gaussian_sample(mean: th.Tensor, log_std: th.Tensor, sample: bool) -> tuple[th.Tensor, th.Tensor]:
+def squashed_gaussian(mean: th.Tensor, log_std: th.Tensor, noise: th.Tensor | None) -> tuple[th.Tensor, th.Tensor]:
     """
-    tanh(u), u ~ N(mean, exp(log_std)^2) (reparameterised; u = mean when not ``sample``), and the log-density of the
-    returned value, tanh's change of variables included.
+    tanh(u), u = mean + exp(log_std) * noise (reparameterised; u = mean for ``noise`` None), and the log-density of
+    the returned value, tanh's change of variables included. The noise is an argument so that an update can draw all
+    of its noise at once (one kernel) and so that two formulations of one update can be fed the same numbers.
+
+    The networks' outputs reach it in fp32 also under a bf16 autocast: in bf16, tanh(u) would round to 1 once
+    |u| > 3.5, and log(1 - tanh(u)^2 + 1e-6) drop to log(1e-6).
     """
-    noise = th.randn_like(mean) if sample else th.zeros_like(mean)
-    squashed = th.tanh(mean + log_std.exp() * noise)
-    log_prob = (-0.5 * noise**2 - log_std - HALF_LOG_2PI).sum(dim=-1, keepdim=True)
-    return squashed, log_prob - th.log(1.0 - squashed**2 + 1e-6).sum(dim=-1, keepdim=True)
+    log_det = log_std.sum(dim=-1, keepdim=True) + mean.shape[-1] * HALF_LOG_2PI
+    if noise is None:
+        squashed = th.tanh(mean)
+        log_prob = -log_det
+    else:
+        squashed = th.tanh(th.addcmul(mean, log_std.exp(), noise))
+        log_prob = -0.5 * noise.square().sum(dim=-1, keepdim=True) - log_det
+    return squashed, log_prob - th.log(1.0 - squashed.square() + 1e-6).sum(dim=-1, keepdim=True)
+
+
+def compute_dtype(x: th.Tensor) -> th.dtype:
+    """The dtype a matmul on ``x`` runs in: the autocast dtype where autocast is on for its device, else its own."""
+    if th.is_autocast_enabled(x.device.type):
+        return th.get_autocast_dtype(x.device.type)
+    return x.dtype
 
 
 class EnsembleLinear(nn.Module):
@@ -62,10 +80,60 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(th.empty(n, in_features, out_features).uniform_(-bound, bound))
         self.bias = nn.Parameter(th.empty(n, 1, out_features).uniform_(-bound, bound))
 
-    def forward(self, x: th.Tensor) -> th.Tensor:
+    def forward(self, x: th.Tensor, members: int | None = None, frozen: bool = False) -> th.Tensor:
+        """
+        :param members: evaluate only the first ``members`` members (None: all)
+        :param frozen: the weights detached: gradients reach the input only
+        """
+        weight: th.Tensor = self.weight
+        bias: th.Tensor = self.bias
+        if members is not None and members != weight.shape[0]:
+            weight, bias = weight[:members], bias[:members]
+        if frozen:
+            weight, bias = weight.detach(), bias.detach()
         if x.dim() == 2:
-            return th.matmul(x, self.weight) + self.bias
-        return th.baddbmm(self.bias, x, self.weight)
+            # cast before the expand (autocast would cast the expanded view: one copy per member), then a view
+            x = x.to(compute_dtype(x)).expand(weight.shape[0], *x.shape)
+        return th.baddbmm(bias, x, weight)
+
+
+def mlp_forward(mlp: nn.Sequential, x: th.Tensor, members: int | None = None, frozen: bool = False) -> th.Tensor:
+    """
+    ``mlp(x)``, optionally on the first ``members`` members of an ensemble MLP and with every weight detached
+    (``frozen``): the actor loss needs dQ/da only, and detached weights say so without toggling ``requires_grad``
+    (a walk over the parameters, twice per update, and a side effect ``torch.compile`` cannot trace).
+
+    Under a bf16 autocast the output is bf16, as every layer but the narrow ones (``NARROW_OUTPUT`` outputs or
+    fewer: the heads of Q, V and pi), which run in fp32: a bf16 matmul costs oneDNN a fixed ~60 us whatever its size,
+    more than the fp32 one of a [B, 1] output. The callers cast what they need in fp32.
+    """
+    for layer in mlp:
+        if isinstance(layer, EnsembleLinear | nn.Linear):
+            x = _linear(layer, x, members, frozen)
+        elif type(layer) is nn.ReLU:
+            x = th.relu_(x)  # in place on the linear layer's fresh output: one [B, width] buffer less per layer
+        else:
+            x = layer(x)
+    return x
+
+
+def is_narrow(layer: nn.Module) -> bool:
+    """A linear layer with at most ``NARROW_OUTPUT`` outputs (fp32 under autocast, see mlp_forward)."""
+    if isinstance(layer, EnsembleLinear):
+        return layer.weight.shape[-1] <= NARROW_OUTPUT
+    return isinstance(layer, nn.Linear) and layer.out_features <= NARROW_OUTPUT
+
+
+def _linear(layer: "EnsembleLinear | nn.Linear", x: th.Tensor, members: int | None, frozen: bool) -> th.Tensor:
+    device = x.device.type
+    if is_narrow(layer) and th.is_autocast_enabled(device):
+        with th.autocast(device, enabled=False):
+            return _linear(layer, x.float(), members, frozen)
+    if isinstance(layer, EnsembleLinear):
+        return layer(x, members, frozen)
+    if frozen:
+        return F.linear(x, layer.weight.detach(), layer.bias.detach())
+    return layer(x)
 
 
 def ensemble_mlp(
@@ -143,30 +211,58 @@ class BottleneckNet(nn.Module):
         self.trunk = mlp(input_dim + belief_dim, 2 * width, net_arch[:bottleneck_layer])
         self.head = mlp(width + input_dim, output_dim, net_arch[bottleneck_layer:])
 
-    def forward(self, inputs: th.Tensor, belief: th.Tensor, sample: bool) -> tuple[th.Tensor, th.Tensor | None]:
+    def forward(
+        self,
+        inputs: th.Tensor,
+        belief: th.Tensor,
+        sample: bool,
+        noise: th.Tensor | None = None,
+        members: int | None = None,
+        frozen: bool = False,
+    ) -> tuple[th.Tensor, th.Tensor | None]:
         """
         :param sample: draw w (reparameterised); False uses the mean of w, as the paper does for target values
+        :param noise: the standard normal noise of w (drawn when None and ``sample``); with it, ``sample`` is unused
+        :param members: only the first ``members`` networks of an ensemble
+        :param frozen: weights detached (gradients reach the inputs only)
         :return: the output and log p(w | inputs, belief) of the w used (None without a bottleneck)
         """
         if not self.use_bottleneck:
-            return self.trunk(th.cat([inputs, belief], dim=-1)), None
-        return self.readout(*self.w_distribution(inputs, belief), inputs, sample)
+            return mlp_forward(self.trunk, th.cat([inputs, belief], dim=-1), members, frozen).float(), None
+        mu, log_std = self.w_distribution(inputs, belief, members, frozen)
+        if noise is None and sample:
+            noise = th.randn_like(mu)
+        return self.readout(mu, log_std, inputs, noise, members, frozen)
 
-    def w_distribution(self, inputs: th.Tensor, belief: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        """Mean and log-std of the Gaussian under w's tanh."""
-        mu, log_std = self.trunk(th.cat([inputs, belief], dim=-1)).chunk(2, dim=-1)
+    def w_distribution(
+        self, inputs: th.Tensor, belief: th.Tensor, members: int | None = None, frozen: bool = False
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Mean and log-std of the Gaussian under w's tanh, fp32 (see squashed_gaussian)."""
+        out = mlp_forward(self.trunk, th.cat([inputs, belief], dim=-1), members, frozen)
+        # one cast of the trunk's output under autocast: ops on mixed dtypes cast their bf16 inputs each time
+        mu, log_std = out.float().chunk(2, dim=-1)
         return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
     def readout(
-        self, mu: th.Tensor, log_std: th.Tensor, inputs: th.Tensor, sample: bool
-    ) -> tuple[th.Tensor, th.Tensor | None]:
-        """Draw w (or take its mean) and compute the output from (w, inputs)."""
-        w, log_p = squashed_gaussian_sample(mu, log_std, sample)
+        self,
+        mu: th.Tensor,
+        log_std: th.Tensor,
+        inputs: th.Tensor,
+        noise: th.Tensor | None,
+        members: int | None = None,
+        frozen: bool = False,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """w = tanh(mu + sigma * noise) (its mean for ``noise`` None) and the output from (w, inputs)."""
+        w, log_p = squashed_gaussian(mu, log_std, noise)
         if self.bottleneck_reduction == "mean":
             log_p = log_p / self.width
-        if self.ensemble_size is not None:
-            inputs = inputs.expand(self.ensemble_size, *inputs.shape)
-        return self.head(th.cat([w, inputs], dim=-1)), log_p
+        # (w, inputs) in the dtype the head's first layer runs in: under autocast the concatenation is then not
+        # cast again, and it is half the size (unless that layer is narrow and stays fp32)
+        dtype = th.float32 if is_narrow(self.head[0]) else compute_dtype(w)
+        w, inputs = w.to(dtype), inputs.to(dtype)
+        if self.ensemble_size is not None and inputs.dim() == 2:
+            inputs = inputs.expand(mu.shape[0], *inputs.shape)
+        return mlp_forward(self.head, th.cat([w, inputs], dim=-1), members, frozen).float(), log_p
 
 
 class ActorOutput(NamedTuple):
@@ -185,26 +281,41 @@ class BeliefActor(nn.Module):
 
     def forward(self, obs: th.Tensor, belief: th.Tensor, sample_w: bool = True, deterministic: bool = False) -> ActorOutput:
         out, log_prob_w = self.net(obs, belief, sample=sample_w and not deterministic)
-        return self._act(out, log_prob_w, deterministic)
+        mean, _ = out.chunk(2, dim=-1)
+        return self._act(out, log_prob_w, None if deterministic else th.randn_like(mean))
 
-    def _act(self, out: th.Tensor, log_prob_w: th.Tensor | None, deterministic: bool) -> ActorOutput:
+    def _act(self, out: th.Tensor, log_prob_w: th.Tensor | None, noise: th.Tensor | None) -> ActorOutput:
+        """The tanh-Gaussian action from the head's output; ``noise`` None gives its mean (deterministic)."""
         mean, log_std = out.chunk(2, dim=-1)
-        actions, log_prob_a = squashed_gaussian_sample(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX), not deterministic)
+        actions, log_prob_a = squashed_gaussian(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX), noise)
         return ActorOutput(actions, log_prob_w, log_prob_a)
 
-    def sampled_and_target(self, obs: th.Tensor, belief: th.Tensor) -> tuple[ActorOutput, ActorOutput]:
+    def sampled_and_target(
+        self, obs: th.Tensor, belief: th.Tensor, w_noise: th.Tensor | None, action_noise: th.Tensor
+    ) -> tuple[ActorOutput, ActorOutput]:
         """
-        One pass up to the bottleneck for both uses in a training step: w sampled (with gradient, actor loss) and
-        w at its mean (no gradient, inside V_hat). Without a bottleneck the target reuses the sampled action.
+        The actor's two uses in a training step, from one pass up to the bottleneck and one readout of both rows:
+        w sampled (with gradient, actor loss) and w at its mean (no gradient, inside V_hat), each with its own
+        action noise. Without a bottleneck the target reuses the sampled action.
+
+        :param w_noise: [2n, w] with the n rows of the sampled w, then n rows of zeros (the mean)
+        :param action_noise: [2n, action_dim] for the bottleneck's two readouts ([n, action_dim] without one)
         """
         if not self.net.use_bottleneck:
-            sampled = self(obs, belief)
-            detached_w = None if sampled.log_prob_w is None else sampled.log_prob_w.detach()
-            return sampled, ActorOutput(sampled.actions.detach(), detached_w, sampled.log_prob_a.detach())
+            out, _ = self.net(obs, belief, sample=False)
+            sampled = self._act(out, None, action_noise)
+            return sampled, ActorOutput(sampled.actions.detach(), None, sampled.log_prob_a.detach())
+        assert w_noise is not None
+        n = obs.shape[0]
         mu, log_std = self.net.w_distribution(obs, belief)
-        sampled = self._act(*self.net.readout(mu, log_std, obs, sample=True), deterministic=False)
-        with th.no_grad():
-            target = self._act(*self.net.readout(mu.detach(), log_std.detach(), obs, sample=False), deterministic=False)
+        # The target rows see mu and sigma detached and feed only detached values: no gradient comes from them.
+        both = self._act(
+            *self.net.readout(th.cat([mu, mu.detach()]), th.cat([log_std, log_std.detach()]), obs.repeat(2, 1), w_noise),
+            action_noise,
+        )
+        assert both.log_prob_w is not None
+        sampled = ActorOutput(both.actions[:n], both.log_prob_w[:n], both.log_prob_a[:n])
+        target = ActorOutput(both.actions[n:].detach(), both.log_prob_w[n:].detach(), both.log_prob_a[n:].detach())
         return sampled, target
 
 
@@ -232,19 +343,41 @@ class BeliefCritic(nn.Module):
         self.optimizer: th.optim.Optimizer
 
     def q_values(
-        self, obs: th.Tensor, belief: th.Tensor, actions: th.Tensor, sample: bool
-    ) -> tuple[list[th.Tensor], list[th.Tensor | None]]:
+        self,
+        obs: th.Tensor,
+        belief: th.Tensor,
+        actions: th.Tensor,
+        sample: bool,
+        noise: th.Tensor | None = None,
+        frozen: bool = False,
+    ) -> tuple[th.Tensor, th.Tensor | None]:
+        """
+        Every Q_j(s, b, a) [n_critics, B, 1] and log p(w_j) of each one's w (same shape; None without a bottleneck).
+
+        :param sample: draw each w (False: their means)
+        :param noise: the noise of each Q's w [n_critics, B, w] (drawn when None and ``sample``)
+        :param frozen: Q's weights detached (gradients reach the actions and the belief only)
+        """
         inputs = th.cat([obs, actions], dim=-1)
         if isinstance(self.q_nets, nn.ModuleList):
-            outputs = [q_net(inputs, belief, sample) for q_net in self.q_nets]
-            return [q for q, _ in outputs], [log_p for _, log_p in outputs]
-        q, log_p = self.q_nets(inputs, belief, sample)
-        return list(q.unbind(0)), [None] * self.n_critics if log_p is None else list(log_p.unbind(0))
+            outputs = [
+                q_net(inputs, belief, sample, None if noise is None else noise[j], frozen=frozen)
+                for j, q_net in enumerate(self.q_nets)
+            ]
+            log_probs = [log_p for _, log_p in outputs]
+            return th.stack([q for q, _ in outputs]), None if log_probs[0] is None else th.stack(log_probs)  # type: ignore[misc]
+        return self.q_nets(inputs, belief, sample, noise, frozen=frozen)
 
-    def min_q(self, obs: th.Tensor, belief: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """min_j Q_j at the mean of each bottleneck (the form used inside targets and the actor loss)."""
-        q_values, _ = self.q_values(obs, belief, actions, sample=False)
-        return th.min(th.cat(q_values, dim=-1), dim=-1, keepdim=True).values
+    @property
+    def q_width(self) -> int:
+        """Size of each Q network's bottleneck variable w."""
+        q_net = self.q_nets if isinstance(self.q_nets, BottleneckNet) else next(iter(self.q_nets.children()))
+        return q_net.width  # type: ignore[return-value]
+
+    def min_q(self, obs: th.Tensor, belief: th.Tensor, actions: th.Tensor, frozen: bool = False) -> th.Tensor:
+        """min_j Q_j at the mean of each bottleneck (the form used inside targets and the actor loss) [B, 1]."""
+        q_values, _ = self.q_values(obs, belief, actions, sample=False, frozen=frozen)
+        return q_values.min(dim=0).values
 
 
 def network_archs(net_arch: list[int] | dict[str, list[int]]) -> dict[str, list[int]]:

@@ -6,6 +6,7 @@ from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_elue.common.networks import mlp_forward
 from sb3_elue.envs.meta_env import NEW_TASK_KEY, TRANSITION_KEY
 
 MIN_SIGMA = 1e-4  # keeps log(sigma) and the KL finite
@@ -47,8 +48,8 @@ class SetEncoder(nn.Module):
         return 2 * self.latent_dim
 
     def features(self, transitions: th.Tensor) -> th.Tensor:
-        """f(c) for each transition on the last axis."""
-        return self.f(transitions)
+        """f(c) for each transition on the last axis (fp32)."""
+        return mlp_forward(self.f, transitions).float()
 
     def posterior(self, feature_sum: th.Tensor, count: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -57,10 +58,10 @@ class SetEncoder(nn.Module):
         :param feature_sum: sum of f(c) over the context [..., representation_dim]
         :param count: number of transitions in the context [..., 1]
         """
-        mu, raw_sigma = self.g(feature_sum).chunk(2, dim=-1)
+        mu, raw_sigma = mlp_forward(self.g, feature_sum).float().chunk(2, dim=-1)
         sigma = F.softplus(raw_sigma) + MIN_SIGMA
         empty = count <= 0
-        return th.where(empty, th.zeros_like(mu), mu), th.where(empty, th.ones_like(sigma), sigma)
+        return mu.masked_fill(empty, 0.0), sigma.masked_fill(empty, 1.0)
 
     def belief(self, feature_sum: th.Tensor, count: th.Tensor) -> th.Tensor:
         """The belief fed to pi, Q and V: concat(mu, sigma)."""
@@ -76,10 +77,26 @@ class SetEncoder(nn.Module):
         :return: sum of f(c) [tasks, representation_dim] and count [tasks, 1]
         """
         rows = mask.squeeze(-1) > 0
-        task_of_row = rows.nonzero()[:, 0]
-        feature_sum = th.zeros(context.shape[0], self.representation_dim, device=context.device)
-        feature_sum = feature_sum.index_add(0, task_of_row, self.features(context[rows]))
-        return feature_sum, mask.sum(dim=1)
+        return self.feature_sums(context[rows], rows.nonzero()[:, 0], context.shape[0]), mask.sum(dim=1)
+
+    def feature_sums(
+        self, transitions: th.Tensor, task_of_row: th.Tensor, n_tasks: int, n_rows: int | None = None
+    ) -> th.Tensor:
+        """
+        Sum of f(c) per task over flat context rows.
+
+        :param transitions: the contexts' transitions, one per row [rows, transition_dim]
+        :param task_of_row: the task (in [0, n_tasks)) of each row [rows]
+        :param n_tasks: number of tasks
+        :param n_rows: only the first ``n_rows`` rows count (None: all); the others are padding
+        :return: [n_tasks, representation_dim]
+        """
+        # Summed in fp32 whatever f ran in: under bf16 autocast f's output is bf16, whose 8-bit mantissa would
+        # round a sum of up to max_context features (and index_add_ needs one dtype on both sides).
+        features = self.features(transitions)
+        if n_rows is not None:
+            features, task_of_row = features[:n_rows], task_of_row[:n_rows]
+        return features.new_zeros(n_tasks, self.representation_dim).index_add_(0, task_of_row, features)
 
 
 def update_belief_state(

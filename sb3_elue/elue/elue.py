@@ -1,6 +1,7 @@
 """ELUE: embedding learning and evaluation of uncertainty (Imagawa, Hiraoka, Tsuruoka), meta-training (Algorithm 1)."""
 
-from typing import Any, ClassVar
+import math
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -13,7 +14,7 @@ from sb3_elue.common import losses
 from sb3_elue.common.adaptation import AdaptationMode
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
 from sb3_elue.common.evaluation import Observation
-from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocast
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
@@ -24,9 +25,22 @@ from sb3_elue.elue.embedding import (
     EmbeddingModel,
     EmbeddingReduction,
     EmbeddingTarget,
-    embedding_loss,
+    embedding_loss_of_rows,
 )
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
+
+# Under autocast, the beliefs' context rows are padded to a multiple of this (ELUE._context_rows)
+CONTEXT_ROW_BUCKET = 64
+EMBEDDING_LOGS = ("embedding_loss", "reward_nll", "state_nll", "kl")  # the fields of EmbeddingLoss, as logged
+
+
+class UpdateNoise(NamedTuple):
+    """The standard normal noise of one update of n transitions (:meth:`ELUE._update_noise`)."""
+
+    actor_w: th.Tensor | None  # [2n, w]: pi's sampled w, then zeros (its mean, for V_hat); None without bottleneck
+    actor_a: th.Tensor  # [2n, action] pi2's noise in both readouts ([n, action] without bottleneck)
+    q_w: th.Tensor | None  # [n_critics, n, w] each Q's w
+    v_w: th.Tensor | None  # [n, w] V's w
 
 
 def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tensor:
@@ -89,6 +103,13 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``
         every this many RL gradient steps (None: never); they draw from their own seed, so a run is the same with or
         without them
+    :param autocast: mixed precision of the RL updates: None (fp32, the default) or ``"bf16"``: the matmuls of pi,
+        Q, V, the target V and of the encoder on the beliefs' contexts in bfloat16 under ``torch.autocast``, with fp32
+        weights, Adam states and losses, and fp32 between the matmuls (the tanh-Gaussians of w and of the actions,
+        the belief sums). The embedding step stays fp32 (its decoders' gradients drown in bf16's rounding once their
+        sigma is small) and so does ``predict``. It pays at large batches on CPUs with AMX or AVX512-BF16 (about 2x
+        at batch 5120 on one core, docs/benchmarks.md) and on recent GPUs; at small batches the actor's gradient
+        through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
     :param stats_window_size: window of the rollout logging
     :param tensorboard_log: tensorboard log folder
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``activation_fn``, ``latent_dim``,
@@ -138,6 +159,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         use_embedding: bool = True,
         max_grad_norm: float | None = None,
         diagnostics_interval: int | None = 1000,
+        autocast: str | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -147,6 +169,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         _check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
+        check_autocast(autocast)
         super().__init__(
             policy=policy,
             env=env,
@@ -187,6 +210,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.target_action_entropy = 0.0
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
+        self.autocast = autocast
         self._n_embedding_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -280,29 +304,53 @@ class ELUE(MetaOffPolicyAlgorithm):
             optimizers.append(self.action_ent_coef_optimizer)
         return optimizers
 
-    def _context_mask(self, n_tasks: int, width: int, low: int, high: int) -> th.Tensor:
-        """Mask [tasks, width, 1] keeping the first k_i rows, k_i uniform in [low, high] per task."""
-        sizes = th.randint(low, high + 1, (n_tasks, 1), device=self.device)
-        return (th.arange(width, device=self.device).unsqueeze(0) < sizes).float().unsqueeze(-1)
+    def _context_rows(
+        self, tasks: np.ndarray, width: int, low: int, high: int, draws: int = 1, pad: bool = False
+    ) -> tuple[list[th.Tensor], th.Tensor, th.Tensor, int | None]:
+        """
+        Contexts of k_i transitions from each task's own buffer, k_i uniform in [low, high] per task, as flat rows:
+        the first k_i of ``width`` transitions sampled per task (numpy's stream as ``sample_tasks``; no row beyond
+        a context is gathered or encoded).
+
+        :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second)
+        :param pad: pad the rows with zero transitions (of task 0) to a multiple of ``CONTEXT_ROW_BUCKET``, for
+            bf16 autocast: oneDNN compiles a bf16 matmul kernel for each new shape (milliseconds each), and sum k_i
+            differs at every step, so every matmul on the contexts would compile afresh
+        :return: the transitions of each draw [rows, transition_dim], the task of each row [rows], k_i [tasks, 1]
+            (float) and the number of real rows (None without padding)
+        """
+        sizes = th.randint(low, high + 1, (len(tasks),), device=self.device)
+        lengths = sizes.cpu().numpy()
+        task_of_row = np.repeat(np.arange(len(tasks)), lengths)
+        rows = [self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions() for _ in range(draws)]
+        n_rows = None
+        if pad:
+            n_rows = len(task_of_row)
+            padding = -n_rows % CONTEXT_ROW_BUCKET
+            rows = [th.cat([x, x.new_zeros(padding, x.shape[1])]) for x in rows]
+            task_of_row = np.concatenate([task_of_row, np.zeros(padding, dtype=task_of_row.dtype)])
+        return rows, th.as_tensor(task_of_row, device=self.device), sizes.unsqueeze(-1).float(), n_rows
 
     def _embedding_step(self, logs: TrainLogs) -> None:
-        """Eq. (embed_loss) on contexts of k in [1, max_context] transitions from each task's own buffer."""
+        """
+        Eq. (embed_loss) on contexts of k in [1, max_context] transitions from each task's own buffer. Always fp32:
+        the state decoder's sigma shrinks towards exp(-6) on deterministic dynamics, and bf16's rounding of its
+        inputs then dominates its gradient (cosine 0.82-0.90 to fp32's on a trained PointGoal model).
+        """
         assert self.embedding is not None
         tasks = self._tasks_with_data()
         if self.embedding_batch_size is not None:
             tasks = np.random.choice(tasks, size=self.embedding_batch_size)
-        context = self.replay_buffer.sample_tasks(tasks, self.max_context).transitions()
-        targets = None
-        if self.embedding_target == "held_out":
-            targets = self.replay_buffer.sample_tasks(tasks, self.max_context).transitions()
-        mask = self._context_mask(len(tasks), self.max_context, 1, self.max_context)
-        result = embedding_loss(self.embedding, context, mask, self.kl_weight, self.embedding_reduction, targets)
+        draws = 2 if self.embedding_target == "held_out" else 1
+        rows, task_of_row, count, _ = self._context_rows(tasks, self.max_context, 1, self.max_context, draws)
+        targets = rows[1] if draws == 2 else None
+        result = embedding_loss_of_rows(
+            self.embedding, rows[0], task_of_row, count, self.kl_weight, self.embedding_reduction, targets
+        )
         self._optimize([self.embedding], result.loss)
         self._n_embedding_updates += 1
-        logs["embedding_loss"].append(result.loss.detach())
-        logs["reward_nll"].append(result.reward_nll.detach())
-        logs["state_nll"].append(result.state_nll.detach())
-        logs["kl"].append(result.kl.detach())
+        for key, value in zip(EMBEDDING_LOGS, th.stack(result).detach().unbind(), strict=True):
+            logs[key].append(value)
 
     def _training_beliefs(self, tasks: np.ndarray, batch: TaskBatch) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -315,13 +363,16 @@ class ELUE(MetaOffPolicyAlgorithm):
             return empty, empty
         encoder = self.embedding.encoder
         width = max(self.max_context - 1, 1)
-        with th.no_grad():
-            context = self.replay_buffer.sample_tasks(tasks, width).transitions()
-            mask = self._context_mask(n_tasks, width, 0, self.max_context - 1)
-            feature_sum, count = encoder.context_sum(context, mask)
-            belief = encoder.belief(feature_sum, count)
+        with th.no_grad(), self._autocast():
+            pad = self.autocast is not None
+            (context,), task_of_row, count, n_rows = self._context_rows(tasks, width, 0, self.max_context - 1, pad=pad)
+            feature_sum = encoder.feature_sums(context, task_of_row, n_tasks, n_rows)
             next_sum = feature_sum.unsqueeze(1) + encoder.features(batch.transitions())
-            next_belief = encoder.belief(next_sum, (count + 1.0).unsqueeze(1).expand(-1, n, -1))
+            # g once over both: the contexts' sums [tasks] and, for b', each transition's [tasks * n]
+            both = th.cat([feature_sum, next_sum.reshape(n_tasks * n, -1)])
+            counts = th.cat([count, (count + 1.0).repeat_interleave(n, dim=0)])
+            beliefs = encoder.belief(both, counts)
+        belief, next_belief = beliefs[:n_tasks], beliefs[n_tasks:].view(n_tasks, n, -1)
         return belief.unsqueeze(1).expand(-1, n, -1), next_belief
 
     def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
@@ -337,52 +388,68 @@ class ELUE(MetaOffPolicyAlgorithm):
         One gradient step of pi, Q and V on flat transitions [n, ...] given the beliefs each network sees: the update
         of meta-training and, with the adapted belief copies, of meta-test adaptation (Algorithm 2).
         """
+        noise = self._update_noise(batch.rewards.shape[0])
+        with self._autocast():
+            loss, logged = self._update_losses(batch, beliefs, noise)
+        # The actor's and the critic's losses share no parameters, so one backward gives each its own gradients.
+        self._apply_update([self.critic, self.actor], loss, logs, **logged)
+
+    def _update_noise(self, n: int) -> UpdateNoise:
+        """
+        Every standard normal number of one update of ``n`` transitions, drawn in one kernel, and the zeros that
+        stand for the mean of pi's w in its target readout.
+        """
+        action_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        if self.ent_coef is not None:
+            return UpdateNoise(None, th.randn(n, action_dim, device=self.device), None, None)
+        shapes = [(2 * n, action_dim), (self.critic.n_critics, n, self.critic.q_width), (n, self.critic.v_net.width)]
+        sizes = [math.prod(shape) for shape in shapes] + [n * self.actor.net.width]
+        # pi's w comes last and the zeros right after it, so that (sampled w; mean) is one [2n, w] view
+        flat = th.empty(sum(sizes) + sizes[-1], device=self.device)
+        flat[: sum(sizes)].normal_()
+        flat[sum(sizes) :].zero_()
+        actor_a, q_w, v_w, _ = flat[: sum(sizes)].split(sizes)
+        actor_w = flat[sum(sizes) - sizes[-1] :].view(2 * n, -1)
+        return UpdateNoise(actor_w, actor_a.view(shapes[0]), q_w.view(shapes[1]), v_w.view(shapes[2]))
+
+    def _update_losses(
+        self, batch: TaskBatch, beliefs: NetworkBeliefs, noise: UpdateNoise
+    ) -> tuple[th.Tensor, dict[str, th.Tensor]]:
+        """Eqs. (Q_critic_loss), (V_critic_loss) and (actor_loss) summed, and the values logged with them."""
         obs, actions, next_obs, rewards, dones = batch
         beta = self.betas
         use_bottleneck = self.ent_coef is None
 
-        # The actor's trunk pass serves both V_hat (mean of w) and the actor loss (sampled w).
-        pi, pi_target = self.actor.sampled_and_target(obs, beliefs.pi)
+        # One actor pass serves both V_hat (w at its mean) and the actor loss (w sampled).
+        pi, pi_target = self.actor.sampled_and_target(obs, beliefs.pi, noise.actor_w, noise.actor_a)
         alpha = self._action_entropy_weight(pi.log_prob_a)
         with th.no_grad():
             # Targets use the means of the bottleneck variables (paper section 3.2)
             next_v, _ = self.policy.vf_target(next_obs, beliefs.next_vf, sample=False)
             target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)
-            log_prob_target = _regularised_log_prob(pi_target, use_bottleneck)
             min_q_target = self.critic.min_q(obs, beliefs.qf, pi_target.actions)
-            target_v = losses.v_target(min_q_target, log_prob_target, beta["pi"])
+            target_v = losses.v_target(min_q_target, _regularised_log_prob(pi_target, use_bottleneck), beta["pi"])
             if self.action_ent_coef is not None:
                 target_v = target_v - alpha * pi_target.log_prob_a
 
-        q_values, q_log_w = self.critic.q_values(obs, beliefs.qf, actions, sample=True)
-        v_value, v_log_w = self.critic.v_net(obs, beliefs.vf, sample=True)
+        q_values, q_log_w = self.critic.q_values(obs, beliefs.qf, actions, sample=True, noise=noise.q_w)
+        v_value, v_log_w = self.critic.v_net(obs, beliefs.vf, sample=True, noise=noise.v_w)
         q_loss = losses.q_critic_loss(q_values, target_q, q_log_w, beta["qf"])
         v_loss = losses.v_critic_loss(v_value, target_v, v_log_w, beta["vf"])
 
         log_prob = _regularised_log_prob(pi, use_bottleneck)
-        # The actor loss needs dQ/da only: with Q's weights frozen (and its belief detached), backward skips them.
-        self.critic.requires_grad_(False)
-        min_q_pi = self.critic.min_q(obs, beliefs.qf.detach(), pi.actions)
-        self.critic.requires_grad_(True)
+        # The actor loss needs dQ/da only: Q's weights frozen and its belief detached, so backward skips them.
+        min_q_pi = self.critic.min_q(obs, beliefs.qf.detach(), pi.actions, frozen=True)
         actor_loss = losses.actor_loss(log_prob, min_q_pi, beta["pi"])
         if self.action_ent_coef is not None:
             actor_loss = actor_loss + alpha * pi.log_prob_a.mean()
-        # The two losses share no parameters, so one backward gives each its own gradients.
-        self._apply_update(
-            [self.critic, self.actor],
-            q_loss + v_loss + actor_loss,
-            logs,
-            actor_loss=actor_loss,
-            q_loss=q_loss,
-            v_loss=v_loss,
-            log_prob_pi=log_prob.mean(),
-        )
+        logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
         if self.action_ent_coef is not None:
-            logs["action_ent_coef"].append(th.as_tensor(alpha, device=self.device).reshape(()))
-        if use_bottleneck:
-            logs["bottleneck_q"].append(th.stack([lp.detach().mean() for lp in q_log_w if lp is not None]).mean())
-            if v_log_w is not None:
-                logs["bottleneck_v"].append(v_log_w.detach().mean())
+            logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())
+        if q_log_w is not None and v_log_w is not None:
+            logged["bottleneck_q"] = q_log_w.mean()
+            logged["bottleneck_v"] = v_log_w.mean()
+        return q_loss + v_loss + actor_loss, logged
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Algorithm 1's training steps: embedding steps (first ``initial_embedding_steps`` of them) and RL steps."""

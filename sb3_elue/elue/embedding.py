@@ -8,6 +8,7 @@ from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 from sb3_elue.common.losses import kl_to_standard_normal
+from sb3_elue.common.networks import mlp_forward
 from sb3_elue.elue.belief import SetEncoder
 from sb3_elue.envs.meta_env import split_transition
 
@@ -34,7 +35,7 @@ class GaussianDecoder(nn.Module):
         self.net = nn.Sequential(*create_mlp(input_dim, 2 * output_dim, net_arch, activation_fn))
 
     def forward(self, x: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-        mean, log_std = self.net(x).chunk(2, dim=-1)
+        mean, log_std = mlp_forward(self.net, x).float().chunk(2, dim=-1)
         return mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
 
 
@@ -110,22 +111,50 @@ def embedding_loss(
         itself, as in the paper; other transitions of the same tasks make z carry what the task's transitions share
         rather than what this context holds)
     """
-    targets = context if targets is None else targets
-    feature_sum, count = model.encoder.context_sum(context, mask)
-    mu, sigma = model.encoder.posterior(feature_sum, count)
+    rows = mask.squeeze(-1) > 0  # encode and decode only k_i transitions per task
+    context_rows = context[rows]
+    target_rows = None if targets is None else targets[rows]
+    return embedding_loss_of_rows(
+        model, context_rows, rows.nonzero()[:, 0], mask.sum(dim=1), kl_weight, reduction, target_rows
+    )
+
+
+def embedding_loss_of_rows(
+    model: EmbeddingModel,
+    context: th.Tensor,
+    task_of_row: th.Tensor,
+    count: th.Tensor,
+    kl_weight: float,
+    reduction: EmbeddingReduction = "sum",
+    targets: th.Tensor | None = None,
+    n_rows: int | None = None,
+) -> EmbeddingLoss:
+    """
+    :func:`embedding_loss` on contexts given as flat rows (what meta-training samples: no padding to k_max).
+
+    :param context: the transitions of every context, task after task [rows, transition_dim]
+    :param task_of_row: the task of each row [rows]
+    :param count: k_i, transitions in task i's context [tasks, 1] (each >= 1)
+    :param targets: the transitions decoded, one per context row [rows, transition_dim] (default: ``context``)
+    :param n_rows: only the first ``n_rows`` rows are context (None: all); the rest is padding that goes through
+        the networks (a row count that repeats) but into no sum
+    """
+    if reduction not in EMBEDDING_REDUCTIONS:
+        raise ValueError(f"reduction must be one of {EMBEDDING_REDUCTIONS}, got {reduction!r}.")
+    n_tasks = count.shape[0]
+    mu, sigma = model.encoder.posterior(model.encoder.feature_sums(context, task_of_row, n_tasks, n_rows), count)
     z = mu + sigma * th.randn_like(mu)
-    rows = mask.squeeze(-1) > 0  # decode only k_i transitions per task
-    log_p_r, log_p_s = model.log_likelihood(targets[rows], z[rows.nonzero()[:, 0]])
+    log_p_r, log_p_s = model.log_likelihood(context if targets is None else targets, z[task_of_row])
+    if n_rows is not None:
+        log_p_r, log_p_s = log_p_r[:n_rows], log_p_s[:n_rows]
     kl_per_task = kl_to_standard_normal(mu, sigma)
     if reduction == "sum":
-        n_tasks = context.shape[0]  # the mean over tasks of per-task sums is the total over rows / tasks
+        # the mean over tasks of per-task sums is the total over rows / tasks
         reward_nll = -log_p_r.sum() / n_tasks
         state_nll = -log_p_s.sum() / n_tasks
         kl = kl_per_task.mean()
-    elif reduction == "mean":
+    else:
         reward_nll = -log_p_r.mean()
         state_nll = -log_p_s.mean() / model.obs_dim
         kl = kl_per_task.mean() / model.encoder.latent_dim
-    else:
-        raise ValueError(f"reduction must be one of {EMBEDDING_REDUCTIONS}, got {reduction!r}.")
     return EmbeddingLoss(reward_nll + state_nll + kl_weight * kl, reward_nll, state_nll, kl)

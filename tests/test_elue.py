@@ -99,6 +99,26 @@ def test_ablations_train(tiny_elue, variant):
         assert model.policy.embedding is None and model.policy.belief_dim == 0
 
 
+@pytest.mark.parametrize("context_sizes", ["uniform", "max"])
+def test_training_contexts_hold_the_sizes_asked_for(tiny_elue, context_sizes):
+    model = tiny_elue(context_sizes=context_sizes)
+    sizes: dict[str, set[int]] = {"embedding": set(), "rl": set()}
+    context_rows = model._context_rows
+
+    def spy(tasks, width, low, high, *args, **kwargs):
+        rows = context_rows(tasks, width, low, high, *args, **kwargs)
+        sizes["embedding" if high == model.max_context else "rl"].update(rows[2].flatten().int().tolist())
+        return rows
+
+    model._context_rows = spy  # type: ignore[method-assign]
+    model.learn(TINY["learning_starts"] + 40)
+    k = TINY["max_context"]
+    if context_sizes == "max":
+        assert sizes == {"embedding": {k}, "rl": {k - 1}}
+    else:  # k uniform: the prior (an empty context) and the largest context both occur
+        assert {1, k} <= sizes["embedding"] and {0, k - 1} <= sizes["rl"]
+
+
 def test_bad_arguments_say_what_is_wrong(tiny_elue):
     with pytest.raises(ValueError, match="max_context"):
         tiny_elue(max_context=0)
@@ -106,6 +126,8 @@ def test_bad_arguments_say_what_is_wrong(tiny_elue):
         tiny_elue(bottleneck_coef={"pi": 0.1})
     with pytest.raises(ValueError, match="embedding_reduction"):
         tiny_elue(embedding_reduction="median")
+    with pytest.raises(ValueError, match="context_sizes must be one of"):
+        tiny_elue(context_sizes="full")
     with pytest.raises(ValueError, match="net_arch as a dict"):
         tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "net_arch": {"pi": [8]}})
 

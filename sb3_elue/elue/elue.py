@@ -1,7 +1,7 @@
 """ELUE: embedding learning and evaluation of uncertainty (Imagawa, Hiraoka, Tsuruoka), meta-training (Algorithm 1)."""
 
 import math
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 import torch as th
@@ -29,6 +29,9 @@ from sb3_elue.elue.embedding import (
 )
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 
+# How many transitions the training contexts hold (ELUE's context_sizes)
+ContextSizes = Literal["uniform", "max"]
+CONTEXT_SIZES = ("uniform", "max")
 # Under autocast, the beliefs' context rows are padded to a multiple of this (ELUE._context_rows)
 CONTEXT_ROW_BUCKET = 64
 EMBEDDING_LOGS = ("embedding_loss", "reward_nll", "state_nll", "kl")  # the fields of EmbeddingLoss, as logged
@@ -89,6 +92,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         dimensions, which gives an over-confident belief where states are large, docs/algorithm.md)
     :param embedding_target: what the decoders reconstruct: ``"context"`` (the context's own transitions, the paper) or
         ``"held_out"`` (as many other transitions of the same task, drawn afresh)
+    :param context_sizes: how many transitions the training contexts hold: ``"uniform"`` (the default: k uniform in
+        [1, ``max_context``] per task and step, so that beliefs from few transitions, as at the start of a trial, are
+        trained on) or ``"max"`` (the authors' code: always ``max_context`` for the embedding step and
+        ``max_context - 1`` for the beliefs of the RL step, whose b' adds the transition itself)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -152,6 +159,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         kl_weight: float = 0.1,
         embedding_reduction: EmbeddingReduction = "mean",
         embedding_target: EmbeddingTarget = "context",
+        context_sizes: ContextSizes = "uniform",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,
         action_ent_coef: float | str | None = None,
@@ -169,6 +177,11 @@ class ELUE(MetaOffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         _check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
+        if context_sizes not in CONTEXT_SIZES:
+            raise ValueError(
+                f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
+                f"got {context_sizes!r}."
+            )
         check_autocast(autocast)
         super().__init__(
             policy=policy,
@@ -202,6 +215,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.initial_embedding_steps = initial_embedding_steps
         self.embedding_reduction = embedding_reduction
         self.embedding_target = embedding_target
+        self.context_sizes = context_sizes
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
@@ -342,7 +356,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         if self.embedding_batch_size is not None:
             tasks = np.random.choice(tasks, size=self.embedding_batch_size)
         draws = 2 if self.embedding_target == "held_out" else 1
-        rows, task_of_row, count, _ = self._context_rows(tasks, self.max_context, 1, self.max_context, draws)
+        smallest = self.max_context if self.context_sizes == "max" else 1
+        rows, task_of_row, count, _ = self._context_rows(tasks, self.max_context, smallest, self.max_context, draws)
         targets = rows[1] if draws == 2 else None
         result = embedding_loss_of_rows(
             self.embedding, rows[0], task_of_row, count, self.kl_weight, self.embedding_reduction, targets
@@ -354,8 +369,9 @@ class ELUE(MetaOffPolicyAlgorithm):
 
     def _training_beliefs(self, tasks: np.ndarray, batch: TaskBatch) -> tuple[th.Tensor, th.Tensor]:
         """
-        b from a context of k - 1 transitions (k uniform in [1, max_context]) shared by the task's RL transitions,
-        and b' = b with the transition itself added, by adding its f(c) to the context's sum (no re-encoding).
+        b from a context of k - 1 transitions (k uniform in [1, max_context], or max_context: ``context_sizes``)
+        shared by the task's RL transitions, and b' = b with the transition itself added, by adding its f(c) to the
+        context's sum (no re-encoding).
         """
         n_tasks, n = batch.rewards.shape[:2]
         if self.embedding is None:
@@ -365,7 +381,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         width = max(self.max_context - 1, 1)
         with th.no_grad(), self._autocast():
             pad = self.autocast is not None
-            (context,), task_of_row, count, n_rows = self._context_rows(tasks, width, 0, self.max_context - 1, pad=pad)
+            smallest = self.max_context - 1 if self.context_sizes == "max" else 0
+            (context,), task_of_row, count, n_rows = self._context_rows(tasks, width, smallest, self.max_context - 1, pad=pad)
             feature_sum = encoder.feature_sums(context, task_of_row, n_tasks, n_rows)
             next_sum = feature_sum.unsqueeze(1) + encoder.features(batch.transitions())
             # g once over both: the contexts' sums [tasks] and, for b', each transition's [tasks * n]

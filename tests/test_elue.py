@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
+from test_fused_update import fixed_batch
 from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.common.train_logs import new_train_logs
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
 
 
@@ -119,6 +121,55 @@ def test_training_contexts_hold_the_sizes_asked_for(tiny_elue, context_sizes):
         assert {1, k} <= sizes["embedding"] and {0, k - 1} <= sizes["rl"]
 
 
+@pytest.mark.parametrize("initial_actions", ["uniform", "prior_policy"])
+def test_initial_sampling_acts_as_asked(tiny_elue, initial_actions):
+    model = tiny_elue(initial_actions=initial_actions)
+    predicted: list[tuple[dict, np.ndarray]] = []
+    taken: list[np.ndarray] = []
+    predict, sample_action = model.policy.predict, model._sample_action
+
+    def spy_predict(observation, state=None, episode_start=None, deterministic=False):
+        actions, new_state = predict(observation, state, episode_start, deterministic)
+        predicted.append((observation, actions))
+        return actions, new_state
+
+    def spy_sample_action(*args, **kwargs):
+        actions, buffer_actions = sample_action(*args, **kwargs)
+        taken.append(actions)
+        return actions, buffer_actions
+
+    model.policy.predict = spy_predict  # type: ignore[method-assign]
+    model._sample_action = spy_sample_action  # type: ignore[method-assign]
+    with pytest.warns(UserWarning, match="no gradient step"):
+        model.learn(TINY["learning_starts"])
+    policy_actions = np.concatenate([actions for _, actions in predicted])
+    np.testing.assert_equal(len(policy_actions), TINY["learning_starts"])
+    if initial_actions == "prior_policy":  # the policy's own actions, from observations that hide every transition
+        np.testing.assert_allclose(np.concatenate(taken), policy_actions, atol=1e-6)
+        assert all(obs[NEW_TASK_KEY].all() and not obs[TRANSITION_KEY].any() for obs, _ in predicted)
+    else:
+        assert not np.allclose(np.concatenate(taken), policy_actions)
+        assert not all(obs[NEW_TASK_KEY].all() for obs, _ in predicted)
+
+
+def test_actor_l2_penalty_enters_the_actor_loss_only(tiny_elue):
+    """The authors' L2 terms on pi2's Gaussian: linear in their coefficient, nothing else in the update changes."""
+    logs = {}
+    for coef in (0.0, 1.0, 2.0):
+        model = tiny_elue(actor_l2_coef=coef)
+        with pytest.warns(UserWarning, match="no gradient step"):
+            model.learn(TINY["learning_starts"])  # the same seed: the same weights and data for every coef
+        flat, beliefs = fixed_batch(model)
+        logs[coef] = new_train_logs()
+        th.manual_seed(0)
+        model.update_networks(flat, beliefs, logs[coef])
+    actor = {coef: float(th.stack(log["actor_loss"]).sum()) for coef, log in logs.items()}
+    penalty = actor[1.0] - actor[0.0]
+    assert penalty > 0 and actor[2.0] - actor[0.0] == pytest.approx(2 * penalty, rel=1e-4)
+    for key in ("q_loss", "v_loss"):
+        assert th.equal(th.stack(logs[1.0][key]), th.stack(logs[0.0][key])), key
+
+
 def test_bad_arguments_say_what_is_wrong(tiny_elue):
     with pytest.raises(ValueError, match="max_context"):
         tiny_elue(max_context=0)
@@ -128,6 +179,8 @@ def test_bad_arguments_say_what_is_wrong(tiny_elue):
         tiny_elue(embedding_reduction="median")
     with pytest.raises(ValueError, match="context_sizes must be one of"):
         tiny_elue(context_sizes="full")
+    with pytest.raises(ValueError, match="initial_actions must be one of"):
+        tiny_elue(initial_actions="random")
     with pytest.raises(ValueError, match="net_arch as a dict"):
         tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "net_arch": {"pi": [8]}})
 

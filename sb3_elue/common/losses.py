@@ -57,3 +57,14 @@ def v_critic_loss(v_value: th.Tensor, target: th.Tensor, log_prob_w: th.Tensor |
 def kl_to_standard_normal(mu: th.Tensor, sigma: th.Tensor) -> th.Tensor:
     """KL(N(mu, sigma^2) || N(0, I)), summed over the last axis."""
     return (0.5 * (mu**2 + sigma**2 - 1.0) - th.log(sigma)).sum(dim=-1)
+
+
+def gaussian_l2_penalty(gaussian: th.Tensor, coef: float) -> th.Tensor:
+    """
+    coef * (E[mean^2] + E[log_std^2]) of the action Gaussian before tanh (the L2 terms of the authors' actor loss,
+    ``policy_mean_reg_weight`` and ``policy_std_reg_weight``, both 1e-3 there).
+
+    :param gaussian: the mean and log-std side by side [B, 2 * action_dim]
+    """
+    mean, log_std = gaussian.chunk(2, dim=-1)
+    return coef * (mean.square().mean() + log_std.square().mean())

@@ -26,6 +26,7 @@ from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_obser
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.save_util import CheckpointMixin
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
+from sb3_elue.envs.meta_env import prior_observation
 
 SelfMetaOffPolicyAlgorithm = TypeVar("SelfMetaOffPolicyAlgorithm", bound="MetaOffPolicyAlgorithm")
 
@@ -36,6 +37,19 @@ def check_meta_batch(batch_size: int, meta_batch_size: int) -> None:
         raise ValueError(
             f"batch_size ({batch_size}) must be a positive multiple of meta_batch_size ({meta_batch_size}): "
             "each task of the meta-batch gets batch_size // meta_batch_size transitions."
+        )
+
+
+# What acts during the initial sampling: SB3's uniform random actions, or the untrained policy at the prior belief
+# (the authors' code collects its initial data so)
+INITIAL_ACTIONS = ("uniform", "prior_policy")
+
+
+def check_initial_actions(initial_actions: str) -> None:
+    if initial_actions not in INITIAL_ACTIONS:
+        raise ValueError(
+            f"initial_actions must be one of {INITIAL_ACTIONS} (uniform random actions during learning_starts, or the "
+            f"untrained policy with its belief at the prior), got {initial_actions!r}."
         )
 
 
@@ -175,6 +189,8 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
     _policy_state: tuple[np.ndarray, ...] | None = None
     # mixed precision of the updates: None (fp32) or a name of AUTOCAST_DTYPES (set by the algorithms that offer it)
     autocast: str | None = None
+    # what acts during the first learning_starts steps: one of INITIAL_ACTIONS (set by the algorithms that offer it)
+    initial_actions: str = "uniform"
 
     def __init__(
         self,
@@ -322,15 +338,23 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        """SB3's, with the policy state carried (and the policy run even while actions are random)."""
+        """
+        SB3's, with the policy state carried (and the policy run even while actions are random). During the initial
+        sampling the actions are uniform, or with ``initial_actions="prior_policy"`` the untrained policy's, its
+        belief held at the prior (the observation's transition hidden, as ``evaluate_meta(belief="prior")``).
+        """
         assert self._last_obs is not None, "self._last_obs was not set"
+        initial = self.num_timesteps < learning_starts
+        observation = self._last_obs
+        if initial and self.initial_actions == "prior_policy":
+            observation = prior_observation(observation)  # type: ignore[arg-type]
         policy_action, self._policy_state = self.policy.predict(
-            self._last_obs,  # type: ignore[arg-type]
+            observation,  # type: ignore[arg-type]
             state=self._policy_state,
             episode_start=self._last_episode_starts,
             deterministic=False,
         )
-        if self.num_timesteps < learning_starts:
+        if initial and self.initial_actions == "uniform":
             unscaled_action = np.array([self.action_space.sample() for _ in range(n_envs)])
         else:
             unscaled_action = policy_action

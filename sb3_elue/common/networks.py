@@ -269,6 +269,7 @@ class ActorOutput(NamedTuple):
     actions: th.Tensor  # squashed to [-1, 1]
     log_prob_w: th.Tensor | None  # log pi1(w | s, b), the bottleneck term
     log_prob_a: th.Tensor  # log pi(a | w, s), tanh-corrected, for the SAC-entropy ablation
+    gaussian: th.Tensor | None = None  # pi2's mean and clamped log-std before tanh [B, 2 * action_dim]
 
 
 class BeliefActor(nn.Module):
@@ -287,8 +288,9 @@ class BeliefActor(nn.Module):
     def _act(self, out: th.Tensor, log_prob_w: th.Tensor | None, noise: th.Tensor | None) -> ActorOutput:
         """The tanh-Gaussian action from the head's output; ``noise`` None gives its mean (deterministic)."""
         mean, log_std = out.chunk(2, dim=-1)
-        actions, log_prob_a = squashed_gaussian(mean, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX), noise)
-        return ActorOutput(actions, log_prob_w, log_prob_a)
+        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        actions, log_prob_a = squashed_gaussian(mean, log_std, noise)
+        return ActorOutput(actions, log_prob_w, log_prob_a, th.cat([mean, log_std], dim=-1))
 
     def sampled_and_target(
         self, obs: th.Tensor, belief: th.Tensor, w_noise: th.Tensor | None, action_noise: th.Tensor
@@ -304,7 +306,9 @@ class BeliefActor(nn.Module):
         if not self.net.use_bottleneck:
             out, _ = self.net(obs, belief, sample=False)
             sampled = self._act(out, None, action_noise)
-            return sampled, ActorOutput(sampled.actions.detach(), None, sampled.log_prob_a.detach())
+            assert sampled.gaussian is not None
+            target = ActorOutput(sampled.actions.detach(), None, sampled.log_prob_a.detach(), sampled.gaussian.detach())
+            return sampled, target
         assert w_noise is not None
         n = obs.shape[0]
         mu, log_std = self.net.w_distribution(obs, belief)
@@ -314,8 +318,9 @@ class BeliefActor(nn.Module):
             action_noise,
         )
         assert both.log_prob_w is not None
-        sampled = ActorOutput(both.actions[:n], both.log_prob_w[:n], both.log_prob_a[:n])
-        target = ActorOutput(both.actions[n:].detach(), both.log_prob_w[n:].detach(), both.log_prob_a[n:].detach())
+        assert both.gaussian is not None
+        sampled = ActorOutput(both.actions[:n], both.log_prob_w[:n], both.log_prob_a[:n], both.gaussian[:n])
+        target = ActorOutput(*(x[n:].detach() for x in (both.actions, both.log_prob_w, both.log_prob_a, both.gaussian)))
         return sampled, target
 
 

@@ -14,7 +14,7 @@ from sb3_elue.common import losses
 from sb3_elue.common.adaptation import AdaptationMode
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
 from sb3_elue.common.evaluation import Observation
-from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocast
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocast, check_initial_actions
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
@@ -69,6 +69,8 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param buffer_size: capacity of EACH task's replay ring; at least ``max_context`` and
         ``batch_size // meta_batch_size``
     :param learning_starts: environment steps collected before any gradient step (the initial sampling)
+    :param initial_actions: what acts during the initial sampling: ``"uniform"`` (SB3's random actions, the default)
+        or ``"prior_policy"`` (the untrained policy, its belief held at the prior: the authors' code)
     :param batch_size: RL transitions per gradient step, over all tasks of the meta-batch
     :param tau: Polyak coefficient of the target V network
     :param gamma: discount factor
@@ -103,6 +105,8 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param action_ent_coef: None (default, the paper): pi2's actions get no entropy term; a float adds SAC's action
         entropy with that coefficient to the bottleneck's terms (actor loss and V target), ``"auto"`` (or ``"auto_0.1"``
         for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
+    :param actor_l2_coef: weight of an L2 penalty on pi2's Gaussian, coef * (E[mean^2] + E[log_std^2]) before tanh,
+        in the actor loss (0, the default and the paper; the authors' code adds it with 1e-3)
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
     :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
@@ -142,6 +146,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         learning_rate: float | Schedule = 3e-4,
         buffer_size: int = 1_000_000,
         learning_starts: int = 1000,
+        initial_actions: str = "uniform",
         batch_size: int = 256,
         tau: float = 0.005,
         gamma: float = 0.99,
@@ -163,6 +168,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,
         action_ent_coef: float | str | None = None,
+        actor_l2_coef: float = 0.0,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
         max_grad_norm: float | None = None,
@@ -183,6 +189,7 @@ class ELUE(MetaOffPolicyAlgorithm):
                 f"got {context_sizes!r}."
             )
         check_autocast(autocast)
+        check_initial_actions(initial_actions)
         super().__init__(
             policy=policy,
             env=env,
@@ -219,12 +226,14 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
+        self.actor_l2_coef = actor_l2_coef
         self.log_action_ent_coef: th.Tensor | None = None
         self.action_ent_coef_optimizer: th.optim.Adam | None = None
         self.target_action_entropy = 0.0
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
         self.autocast = autocast
+        self.initial_actions = initial_actions
         self._n_embedding_updates = 0
         if _init_setup_model:
             self._setup_model()
@@ -460,6 +469,9 @@ class ELUE(MetaOffPolicyAlgorithm):
         actor_loss = losses.actor_loss(log_prob, min_q_pi, beta["pi"])
         if self.action_ent_coef is not None:
             actor_loss = actor_loss + alpha * pi.log_prob_a.mean()
+        if self.actor_l2_coef:
+            assert pi.gaussian is not None
+            actor_loss = actor_loss + losses.gaussian_l2_penalty(pi.gaussian, self.actor_l2_coef)
         logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
         if self.action_ent_coef is not None:
             logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())

@@ -179,8 +179,7 @@ def test_one_readout_of_the_actor_equals_its_two_readouts():
 def test_flat_context_rows_are_the_masked_padded_contexts(target):
     """
     The embedding step and the beliefs gather only the k_i rows of each context (sample_task_prefixes): the same
-    rows, hence the same loss, as the padded contexts masked (embedding_loss), and with zero rows of padding after
-    them (autocast's fixed row counts) too.
+    rows, hence the same loss, as the padded contexts masked (embedding_loss).
     """
     algo = model(True, None)
     with pytest.warns(UserWarning, match="no gradient step"):
@@ -201,20 +200,11 @@ def test_flat_context_rows_are_the_masked_padded_contexts(target):
     task_of_row = th.as_tensor(np.repeat(np.arange(len(tasks)), lengths))
     flat_context = context[mask.squeeze(-1) > 0]
     flat_targets = None if targets is None else targets[mask.squeeze(-1) > 0]
-    padding = th.zeros(5, context.shape[-1])
-    for n_rows in (None, len(task_of_row)):
-        extra = 0 if n_rows is None else len(padding)
-        args = (
-            th.cat([flat_context, padding[:extra]]),
-            th.cat([task_of_row, th.zeros(extra, dtype=task_of_row.dtype)]),
-            mask.sum(dim=1),
-            algo.kl_weight,
-            "mean",
-            None if flat_targets is None else th.cat([flat_targets, padding[:extra]]),
-            n_rows,
-        )
-        th.manual_seed(0)
-        expected = embedding_loss(algo.embedding, context, mask, algo.kl_weight, "mean", targets)
-        th.manual_seed(0)
-        for a, b in zip(embedding_loss_of_rows(algo.embedding, *args), expected, strict=True):
-            th.testing.assert_close(a, b)
+    th.manual_seed(0)
+    expected = embedding_loss(algo.embedding, context, mask, algo.kl_weight, "mean", targets)
+    th.manual_seed(0)
+    ours = embedding_loss_of_rows(
+        algo.embedding, flat_context, task_of_row, mask.sum(dim=1), algo.kl_weight, "mean", flat_targets
+    )
+    for a, b in zip(ours, expected, strict=True):
+        th.testing.assert_close(a, b)

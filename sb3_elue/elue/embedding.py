@@ -127,7 +127,6 @@ def embedding_loss_of_rows(
     kl_weight: float,
     reduction: EmbeddingReduction = "sum",
     targets: th.Tensor | None = None,
-    n_rows: int | None = None,
 ) -> EmbeddingLoss:
     """
     :func:`embedding_loss` on contexts given as flat rows (what meta-training samples: no padding to k_max).
@@ -136,17 +135,13 @@ def embedding_loss_of_rows(
     :param task_of_row: the task of each row [rows]
     :param count: k_i, transitions in task i's context [tasks, 1] (each >= 1)
     :param targets: the transitions decoded, one per context row [rows, transition_dim] (default: ``context``)
-    :param n_rows: only the first ``n_rows`` rows are context (None: all); the rest is padding that goes through
-        the networks (a row count that repeats) but into no sum
     """
     if reduction not in EMBEDDING_REDUCTIONS:
         raise ValueError(f"reduction must be one of {EMBEDDING_REDUCTIONS}, got {reduction!r}.")
     n_tasks = count.shape[0]
-    mu, sigma = model.encoder.posterior(model.encoder.feature_sums(context, task_of_row, n_tasks, n_rows), count)
+    mu, sigma = model.encoder.posterior(model.encoder.feature_sums(context, task_of_row, n_tasks), count)
     z = mu + sigma * th.randn_like(mu)
     log_p_r, log_p_s = model.log_likelihood(context if targets is None else targets, z[task_of_row])
-    if n_rows is not None:
-        log_p_r, log_p_s = log_p_r[:n_rows], log_p_s[:n_rows]
     kl_per_task = kl_to_standard_normal(mu, sigma)
     if reduction == "sum":
         # the mean over tasks of per-task sums is the total over rows / tasks

@@ -257,6 +257,56 @@ def as_batch(obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {key: value[None] for key, value in obs.items()}
 
 
+def trial_buffer(capacity: int, trial_length: int, steps: int) -> MultiTaskReplayBuffer:
+    """One task (id 0) whose state is the step; a trial starts every ``trial_length`` steps (new_task set)."""
+    space = spaces.Dict(
+        {"observation": BOX, "transition": spaces.Box(-np.inf, np.inf, (8,)), "new_task": spaces.Box(0, 1, (1,))}
+    )
+    buffer = MultiTaskReplayBuffer(capacity, space, ACTIONS, device="cpu")
+    for step in range(steps):
+        obs = {
+            "observation": np.array([[0.0, step, 0.0]], np.float32),
+            "transition": np.zeros((1, 8), np.float32),
+            "new_task": np.array([[float(step % trial_length == 0)]], np.float32),
+        }
+        buffer.add(obs, obs, np.zeros((1, ACTION_DIM)), np.zeros(1), np.zeros(1), [{"task_id": 0}])
+    return buffer
+
+
+@pytest.mark.parametrize("capacity", [1000, 95])  # a ring not yet full, and one that has wrapped
+def test_trial_prefixes_are_the_first_steps_of_a_stored_trial(capacity):
+    # trials start at steps 0, 20, ..., 100; the one at 100 holds only 5 rows: never a 10-row prefix
+    buffer = trial_buffer(capacity, trial_length=20, steps=105)
+    oldest = 105 - min(capacity, 105)
+    starts = set()
+    for _ in range(200):
+        batch = buffer.sample_trial_prefixes([0, 0], 10, np.array([10, 4]))
+        steps = batch.observations[:, 1].to(th.int64).tolist()
+        for first, prefix in ((steps[0], steps[:10]), (steps[10], steps[10:])):
+            assert first % 20 == 0 and first >= oldest and prefix == list(range(first, first + len(prefix)))
+            starts.add(first)
+    assert starts == {start for start in range(0, 100, 20) if start >= oldest}
+
+
+def test_trial_prefixes_fall_back_to_uniform_draws_without_trial_starts():
+    buffer = make_buffer(100)
+    for step in range(30):
+        add_step(buffer, [0], step)  # a Box observation space: no new_task flag is stored
+    batch = buffer.sample_trial_prefixes([0], 8, np.array([8]))
+    assert batch.observations.shape == (8, OBS_DIM)
+    assert set(batch.observations[:, 1].to(th.int64).tolist()) <= set(range(30))
+
+
+def test_buffers_pickled_before_trial_starts_existed_load(tmp_path):
+    buffer = trial_buffer(50, trial_length=10, steps=30)
+    state = buffer.__getstate__()
+    del state["_trial_starts"]
+    restored = MultiTaskReplayBuffer.__new__(MultiTaskReplayBuffer)
+    restored.__setstate__(state)
+    assert not restored._trial_starts.any() and restored.size() == 30
+    assert restored.sample_trial_prefixes([0], 5, np.array([5])).observations.shape == (5, OBS_DIM)
+
+
 def test_dict_observation_space_of_a_meta_task_env():
     env = MetaTaskEnv(PointGoalEnv(), tasks=[(1.0, 0.0), (0.0, 1.0)], episodes_per_task=1, seed=0, task_ids=[10, 20])
     buffer = MultiTaskReplayBuffer(200, env.observation_space, env.action_space, device="cpu")

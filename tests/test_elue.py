@@ -121,6 +121,28 @@ def test_training_contexts_hold_the_sizes_asked_for(tiny_elue, context_sizes):
         assert {1, k} <= sizes["embedding"] and {0, k - 1} <= sizes["rl"]
 
 
+@pytest.mark.parametrize("context_source", ["buffer", "trajectory"])
+def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_source):
+    model = tiny_elue(context_source=context_source)
+    buffer, calls = model.replay_buffer, {"sample_task_prefixes": 0, "sample_trial_prefixes": 0}
+
+    def counted(name):
+        method = getattr(buffer, name)
+
+        def spy(*args, **kwargs):
+            calls[name] += 1
+            return method(*args, **kwargs)
+
+        return spy
+
+    for name in calls:
+        setattr(buffer, name, counted(name))
+    model.learn(TINY["learning_starts"] + 20)
+    used = "sample_trial_prefixes" if context_source == "trajectory" else "sample_task_prefixes"
+    assert calls[used] > 0 and sum(calls.values()) == calls[used]
+    assert buffer._trial_starts[: buffer._n_slots].any(), "the env's new_task flags are stored"
+
+
 @pytest.mark.parametrize("initial_actions", ["uniform", "prior_policy"])
 def test_initial_sampling_acts_as_asked(tiny_elue, initial_actions):
     model = tiny_elue(initial_actions=initial_actions)
@@ -179,6 +201,8 @@ def test_bad_arguments_say_what_is_wrong(tiny_elue):
         tiny_elue(embedding_reduction="median")
     with pytest.raises(ValueError, match="context_sizes must be one of"):
         tiny_elue(context_sizes="full")
+    with pytest.raises(ValueError, match="context_source must be one of"):
+        tiny_elue(context_source="episodes")
     with pytest.raises(ValueError, match="initial_actions must be one of"):
         tiny_elue(initial_actions="random")
     with pytest.raises(ValueError, match="net_arch as a dict"):

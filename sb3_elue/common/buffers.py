@@ -12,7 +12,7 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_elue.envs.meta_env import OBSERVATION_KEY
+from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY
 
 try:
     # Check memory used by the replay buffer when possible (as SB3 does)
@@ -121,6 +121,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
     _rewards: np.ndarray
     _dones: np.ndarray
     _timeouts: np.ndarray
+    _trial_starts: np.ndarray
 
     def __init__(
         self,
@@ -177,6 +178,8 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             "_rewards": ((), np.dtype(np.float32)),
             "_dones": ((), np.dtype(np.float32)),
             "_timeouts": ((), np.dtype(np.float32)),
+            # 1 where a trial begins (the observation's new_task flag): the start of what an online belief sees
+            "_trial_starts": ((), np.dtype(np.float32)),
         }
 
     @property
@@ -226,6 +229,11 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         self._slot_of[task_id] = slot
         self._n_slots += 1
         return slot
+
+    def _trial_start_flags(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
+        if isinstance(obs, dict) and NEW_TASK_KEY in obs:
+            return np.asarray(obs[NEW_TASK_KEY], dtype=np.float32).reshape(self.n_envs)
+        return np.zeros(self.n_envs, dtype=np.float32)  # a plain Box space: no trial starts are known
 
     def _states(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
         if isinstance(obs, dict):
@@ -281,6 +289,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         self._rewards[slots, write_at] = np.asarray(reward).reshape(self.n_envs)
         self._dones[slots, write_at] = np.asarray(done).reshape(self.n_envs)
         self._timeouts[slots, write_at] = timeouts
+        self._trial_starts[slots, write_at] = self._trial_start_flags(obs)
         counts = np.bincount(slots, minlength=self._n_slots)[: self._n_slots]
         self._positions[: self._n_slots] = (self._positions[: self._n_slots] + counts) % self.buffer_size
         self._sizes[: self._n_slots] = np.minimum(self._sizes[: self._n_slots] + counts, self.buffer_size)
@@ -368,6 +377,37 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
+    def sample_trial_prefixes(self, task_ids: Sequence[int] | np.ndarray, width: int, lengths: np.ndarray) -> TaskBatch:
+        """
+        The first ``lengths[i]`` transitions of one stored trial of task i, the trial drawn uniformly among those
+        with at least ``width`` transitions stored from their start on: the contexts an online belief is built from
+        (the first k transitions of a trial, in order), as one flat batch in task order. A task with no such trial
+        (little data, or a buffer saved before trial starts were stored) gets uniform draws, as
+        :meth:`sample_task_prefixes`. Where trials are shorter than ``width``, or several envs run the same task at
+        once, a prefix runs on into the task's next rows: still that task's transitions.
+
+        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
+        :param width: the longest prefix asked for (>= max(lengths))
+        :param lengths: transitions kept per task, each in [0, width]
+        :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
+        """
+        slots = self._slots_of(task_ids)
+        rows = np.empty((len(slots), width), dtype=np.int64)
+        offsets = np.arange(width)
+        for i, slot in enumerate(slots):
+            size, position = int(self._sizes[slot]), int(self._positions[slot])
+            starts = np.flatnonzero(self._trial_starts[slot, :size])
+            # rows from each start to the newest one, inclusive (the ring's write position is just past the newest)
+            stored_from = (position - starts - 1) % self.buffer_size + 1
+            starts = starts[stored_from >= width]
+            if len(starts):
+                rows[i] = (starts[int(np.random.random() * len(starts))] + offsets) % self.buffer_size
+            else:
+                rows[i] = self._sample_rows(slots[i : i + 1], width)[0]
+        keep = offsets < np.asarray(lengths).reshape(-1, 1)
+        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
+
     def _sample_rows(self, slots: np.ndarray, n_per_task: int) -> np.ndarray:
         """Rows [len(slots), n_per_task] drawn uniformly with replacement within each slot's ring."""
         sizes = self._sizes[slots][:, None]
@@ -451,8 +491,9 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        for name in self._field_shapes():
-            stored = state[name]
-            field = np.zeros((self._n_slots, self.buffer_size, *stored.shape[2:]), dtype=stored.dtype)
-            field[:, : stored.shape[1]] = stored
+        for name, (shape, dtype) in self._field_shapes().items():
+            field = np.zeros((self._n_slots, self.buffer_size, *shape), dtype=dtype)
+            if name in state:  # buffers saved before a field existed (trial starts) load with it zero
+                stored = state[name]
+                field[:, : stored.shape[1]] = stored
             setattr(self, name, field)

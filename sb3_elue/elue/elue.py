@@ -32,6 +32,9 @@ from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 # How many transitions the training contexts hold (ELUE's context_sizes)
 ContextSizes = Literal["uniform", "max"]
 CONTEXT_SIZES = ("uniform", "max")
+# Where the training contexts come from (ELUE's context_source)
+ContextSource = Literal["buffer", "trajectory"]
+CONTEXT_SOURCES = ("buffer", "trajectory")
 # Under autocast, the beliefs' context rows are padded to a multiple of this (ELUE._context_rows)
 CONTEXT_ROW_BUCKET = 64
 EMBEDDING_LOGS = ("embedding_loss", "reward_nll", "state_nll", "kl")  # the fields of EmbeddingLoss, as logged
@@ -98,6 +101,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         [1, ``max_context``] per task and step, so that beliefs from few transitions, as at the start of a trial, are
         trained on) or ``"max"`` (the authors' code: always ``max_context`` for the embedding step and
         ``max_context - 1`` for the beliefs of the RL step, whose b' adds the transition itself)
+    :param context_source: where the training contexts come from: ``"buffer"`` (the default, the paper and the
+        authors' code: transitions drawn uniformly from the task's replay ring) or ``"trajectory"`` (the first k
+        transitions of one stored trial of the task: what the online belief is built from at step k of a trial,
+        so that pi, Q and V train on the beliefs they meet at meta-test)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -165,6 +172,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_reduction: EmbeddingReduction = "mean",
         embedding_target: EmbeddingTarget = "context",
         context_sizes: ContextSizes = "uniform",
+        context_source: ContextSource = "buffer",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | None = None,
         action_ent_coef: float | str | None = None,
@@ -187,6 +195,11 @@ class ELUE(MetaOffPolicyAlgorithm):
             raise ValueError(
                 f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
                 f"got {context_sizes!r}."
+            )
+        if context_source not in CONTEXT_SOURCES:
+            raise ValueError(
+                f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
+                f"of one stored trial), got {context_source!r}."
             )
         check_autocast(autocast)
         check_initial_actions(initial_actions)
@@ -223,6 +236,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.embedding_reduction = embedding_reduction
         self.embedding_target = embedding_target
         self.context_sizes = context_sizes
+        self.context_source = context_source
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
@@ -333,7 +347,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         """
         Contexts of k_i transitions from each task's own buffer, k_i uniform in [low, high] per task, as flat rows:
         the first k_i of ``width`` transitions sampled per task (numpy's stream as ``sample_tasks``; no row beyond
-        a context is gathered or encoded).
+        a context is gathered or encoded), uniform draws or the start of a stored trial (``context_source``).
 
         :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second)
         :param pad: pad the rows with zero transitions (of task 0) to a multiple of ``CONTEXT_ROW_BUCKET``, for
@@ -345,7 +359,11 @@ class ELUE(MetaOffPolicyAlgorithm):
         sizes = th.randint(low, high + 1, (len(tasks),), device=self.device)
         lengths = sizes.cpu().numpy()
         task_of_row = np.repeat(np.arange(len(tasks)), lengths)
-        rows = [self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions() for _ in range(draws)]
+        if self.context_source == "trajectory":
+            sample = self.replay_buffer.sample_trial_prefixes
+        else:
+            sample = self.replay_buffer.sample_task_prefixes
+        rows = [sample(tasks, width, lengths).transitions() for _ in range(draws)]
         n_rows = None
         if pad:
             n_rows = len(task_of_row)

@@ -191,16 +191,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ):
         _check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
-        if context_sizes not in CONTEXT_SIZES:
-            raise ValueError(
-                f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
-                f"got {context_sizes!r}."
-            )
-        if context_source not in CONTEXT_SOURCES:
-            raise ValueError(
-                f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
-                f"of one stored trial), got {context_source!r}."
-            )
+        _check_context_arguments(context_sizes, context_source)
         check_autocast(autocast)
         check_initial_actions(initial_actions)
         super().__init__(
@@ -555,6 +546,19 @@ class ELUE(MetaOffPolicyAlgorithm):
         if isinstance(self.policy, AdaptedBeliefPolicy) and mode.train_belief:
             return {"belief_change": self.policy.belief_change()}
         return {}
+
+
+def _check_context_arguments(context_sizes: str, context_source: str) -> None:
+    if context_sizes not in CONTEXT_SIZES:
+        raise ValueError(
+            f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
+            f"got {context_sizes!r}."
+        )
+    if context_source not in CONTEXT_SOURCES:
+        raise ValueError(
+            f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
+            f"of one stored trial), got {context_source!r}."
+        )
 
 
 def _check_embedding_arguments(

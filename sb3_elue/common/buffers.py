@@ -377,33 +377,33 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
-    def sample_trial_prefixes(self, task_ids: Sequence[int] | np.ndarray, width: int, lengths: np.ndarray) -> TaskBatch:
+    def sample_trial_prefixes(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
         """
         The first ``lengths[i]`` transitions of one stored trial of task i, the trial drawn uniformly among those
-        with at least ``width`` transitions stored from their start on: the contexts an online belief is built from
+        with at least ``n_per_task`` transitions stored from their start on: the contexts an online belief is built from
         (the first k transitions of a trial, in order), as one flat batch in task order. A task with no such trial
         (little data, or a buffer saved before trial starts were stored) gets uniform draws, as
-        :meth:`sample_task_prefixes`. Where trials are shorter than ``width``, or several envs run the same task at
+        :meth:`sample_task_prefixes`. Where trials are shorter than ``n_per_task``, or several envs run the same task at
         once, a prefix runs on into the task's next rows: still that task's transitions.
 
         :param task_ids: the tasks to sample from (repeats allowed), each must hold data
-        :param width: the longest prefix asked for (>= max(lengths))
-        :param lengths: transitions kept per task, each in [0, width]
+        :param n_per_task: the longest prefix asked for (>= max(lengths)), as in :meth:`sample_task_prefixes`
+        :param lengths: transitions kept per task, each in [0, n_per_task]
         :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
         """
         slots = self._slots_of(task_ids)
-        rows = np.empty((len(slots), width), dtype=np.int64)
-        offsets = np.arange(width)
+        rows = np.empty((len(slots), n_per_task), dtype=np.int64)
+        offsets = np.arange(n_per_task)
         for i, slot in enumerate(slots):
             size, position = int(self._sizes[slot]), int(self._positions[slot])
             starts = np.flatnonzero(self._trial_starts[slot, :size])
             # rows from each start to the newest one, inclusive (the ring's write position is just past the newest)
             stored_from = (position - starts - 1) % self.buffer_size + 1
-            starts = starts[stored_from >= width]
+            starts = starts[stored_from >= n_per_task]
             if len(starts):
                 rows[i] = (starts[int(np.random.random() * len(starts))] + offsets) % self.buffer_size
             else:
-                rows[i] = self._sample_rows(slots[i : i + 1], width)[0]
+                rows[i] = self._sample_rows(slots[i : i + 1], n_per_task)[0]
         keep = offsets < np.asarray(lengths).reshape(-1, 1)
         fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))

@@ -17,11 +17,11 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStack, VecNormalize, unwrap_vec_wrapper
 from torch import nn
-from torch.optim.adam import adam as functional_adam
 
 from sb3_elue.common.adaptation import AdaptationMode, AdaptationResult, adapt, check_spaces
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_elue.common.evaluation import Observation
+from sb3_elue.common.fused_adam import fused_adam_step
 from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_observation_space
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.save_util import CheckpointMixin
@@ -64,64 +64,6 @@ def check_autocast(autocast: str | None) -> None:
             f"autocast must be None (fp32 throughout) or one of {sorted(AUTOCAST_DTYPES)} (the networks' matmuls in "
             f"that dtype, fp32 weights and losses), got {autocast!r}."
         )
-
-
-# The hyperparameters of an Adam group that fused_adam_step needs equal across groups, and the values it handles
-ADAM_SHARED_KEYS = ("lr", "betas", "eps", "weight_decay")
-ADAM_REQUIRED = {"fused": True, "amsgrad": False, "maximize": False, "capturable": False, "differentiable": False}
-
-
-def fused_adam_step(optimizers: list[th.optim.Optimizer]) -> bool:
-    """
-    The step of several fused Adam optimizers as ONE fused kernel over all their parameters (the same per-element
-    update as each optimizer's own step: Adam's state is per parameter), which saves each optimizer's Python
-    overhead (about 0.25 ms a step on the CPU) and, on a GPU, kernel launches. Returns False, having done nothing,
-    unless every optimizer is a ``torch.optim.Adam`` with ``fused=True``, float learning rates and the same
-    hyperparameters in every group, and no step hooks, and every parameter with a gradient already has its state
-    (the first step goes through ``Optimizer.step``, which creates it).
-    """
-    params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
-    first = optimizers[0].param_groups[0]
-    for optimizer in optimizers:
-        if type(optimizer) is not th.optim.Adam or getattr(optimizer, "grad_scale", None) is not None:
-            return False
-        if getattr(optimizer, "_optimizer_step_pre_hooks", None) or getattr(optimizer, "_optimizer_step_post_hooks", None):
-            return False  # hooks run around Optimizer.step, which this bypasses
-        for group in optimizer.param_groups:
-            if any(group.get(key) != value for key, value in ADAM_REQUIRED.items()) or group.get("decoupled_weight_decay"):
-                return False
-            if isinstance(group["lr"], th.Tensor) or any(group[key] != first[key] for key in ADAM_SHARED_KEYS):
-                return False
-            for p in group["params"]:
-                if p.grad is None:
-                    continue
-                state = optimizer.state.get(p)
-                if not state:
-                    return False
-                params.append(p)
-                grads.append(p.grad)
-                exp_avgs.append(state["exp_avg"])
-                exp_avg_sqs.append(state["exp_avg_sq"])
-                steps.append(state["step"])
-    beta1, beta2 = first["betas"]
-    with th.no_grad():
-        functional_adam(
-            params,
-            grads,
-            exp_avgs,
-            exp_avg_sqs,
-            [],
-            steps,
-            fused=True,
-            amsgrad=False,
-            beta1=beta1,
-            beta2=beta2,
-            lr=first["lr"],
-            weight_decay=first["weight_decay"],
-            eps=first["eps"],
-            maximize=False,
-        )
-    return True
 
 
 # VecEnv wrappers that change the observation apart from the transition inside it (or the reward apart from the

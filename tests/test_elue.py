@@ -222,3 +222,15 @@ def test_action_entropy_beside_the_bottleneck_is_learned_saved_and_checked(tiny_
         tiny_elue(action_ent_coef=0.1, ent_coef=0.1)
     with pytest.raises(ValueError, match="must be None, a float"):
         tiny_elue(action_ent_coef="learned")
+
+
+def test_learned_sac_entropy_replaces_the_bottleneck(tiny_elue, tmp_path):
+    model = tiny_elue(ent_coef="auto_0.5")
+    assert not model.actor.net.use_bottleneck and model.betas == {"pi": 0.0, "qf": 0.0, "vf": 0.0}
+    model.learn(150)
+    learned = float(model.log_action_ent_coef.detach().exp())
+    assert learned != pytest.approx(0.5), "'auto' tunes alpha towards the target entropy"
+    model.save(tmp_path / "elue")
+    assert float(ELUE.load(tmp_path / "elue").log_action_ent_coef.detach().exp()) == pytest.approx(learned)
+    with pytest.raises(ValueError, match="ent_coef must be None, a float"):
+        tiny_elue(ent_coef="learned")

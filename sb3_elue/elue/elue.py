@@ -108,7 +108,8 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
-        coefficient and plain networks (the paper's IB vs SAC-entropy comparison)
+        coefficient and plain networks (the paper's IB vs SAC-entropy comparison); ``"auto"`` (or ``"auto_0.1"``)
+        learns that coefficient as SB3's SAC does (SAC v1, with ELUE's V network and belief)
     :param action_ent_coef: None (default, the paper): pi2's actions get no entropy term; a float adds SAC's action
         entropy with that coefficient to the bottleneck's terms (actor loss and V target), ``"auto"`` (or ``"auto_0.1"``
         for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
@@ -174,7 +175,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         context_sizes: ContextSizes = "uniform",
         context_source: ContextSource = "buffer",
         bottleneck_coef: float | dict[str, float] = 0.01,
-        ent_coef: float | None = None,
+        ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
         actor_l2_coef: float = 0.0,
         reward_scale: float = 5.0,
@@ -248,7 +249,8 @@ class ELUE(MetaOffPolicyAlgorithm):
     def betas(self) -> dict[str, float]:
         """Bottleneck (or, with ``ent_coef``, entropy) coefficient of pi, Q and V."""
         if self.ent_coef is not None:
-            return {"pi": float(self.ent_coef), "qf": 0.0, "vf": 0.0}
+            # a learned ("auto") entropy coefficient is not a beta: it is applied as the action entropy's alpha
+            return {"pi": 0.0 if isinstance(self.ent_coef, str) else float(self.ent_coef), "qf": 0.0, "vf": 0.0}
         if isinstance(self.bottleneck_coef, dict):
             missing = [k for k in NETWORK_KEYS if k not in self.bottleneck_coef]
             if missing:
@@ -277,18 +279,24 @@ class ELUE(MetaOffPolicyAlgorithm):
                 f"{max(self.max_context, per_task_batch)}, or lower max_context / batch_size."
             )
 
+    @property
+    def _action_entropy_coef(self) -> float | str | None:
+        """alpha of pi2's action entropy as set: action_ent_coef beside the bottleneck, or a learned ent_coef."""
+        return self.ent_coef if isinstance(self.ent_coef, str) else self.action_ent_coef
+
     def _setup_action_entropy(self) -> None:
-        coef = self.action_ent_coef
-        if coef is None:
-            return
-        if self.ent_coef is not None:
+        if self.action_ent_coef is not None and self.ent_coef is not None:
             raise ValueError(
                 "ent_coef (SAC's entropy instead of the bottleneck) and action_ent_coef (SAC's entropy beside it) "
                 "cannot both be set: pick one."
             )
+        coef = self._action_entropy_coef
+        if coef is None:
+            return
         if isinstance(coef, str):
             if not coef.startswith("auto"):
-                raise ValueError(f"action_ent_coef must be None, a float, 'auto' or 'auto_<initial value>', got {coef!r}.")
+                name = "ent_coef" if isinstance(self.ent_coef, str) else "action_ent_coef"
+                raise ValueError(f"{name} must be None, a float, 'auto' or 'auto_<initial value>', got {coef!r}.")
             initial = float(coef.split("_")[1]) if "_" in coef else 1.0
             self.target_action_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
             self.log_action_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
@@ -313,10 +321,10 @@ class ELUE(MetaOffPolicyAlgorithm):
 
     def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:
         """alpha of pi2's action entropy (0 without it); learned ("auto"): one step of SB3's temperature loss first."""
-        if self.action_ent_coef is None:
+        if self._action_entropy_coef is None:
             return 0.0
         if self.log_action_ent_coef is None or self.action_ent_coef_optimizer is None:
-            return float(self.action_ent_coef)
+            return float(self._action_entropy_coef)
         loss = -(self.log_action_ent_coef * (log_prob_a.detach() + self.target_action_entropy)).mean()
         self.action_ent_coef_optimizer.zero_grad()
         loss.backward()
@@ -464,7 +472,7 @@ class ELUE(MetaOffPolicyAlgorithm):
             target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)
             min_q_target = self.critic.min_q(obs, beliefs.qf, pi_target.actions)
             target_v = losses.v_target(min_q_target, _regularised_log_prob(pi_target, use_bottleneck), beta["pi"])
-            if self.action_ent_coef is not None:
+            if self._action_entropy_coef is not None:
                 target_v = target_v - alpha * pi_target.log_prob_a
 
         q_values, q_log_w = self.critic.q_values(obs, beliefs.qf, actions, sample=True, noise=noise.q_w)
@@ -476,13 +484,13 @@ class ELUE(MetaOffPolicyAlgorithm):
         # The actor loss needs dQ/da only: Q's weights frozen and its belief detached, so backward skips them.
         min_q_pi = self.critic.min_q(obs, beliefs.qf.detach(), pi.actions, frozen=True)
         actor_loss = losses.actor_loss(log_prob, min_q_pi, beta["pi"])
-        if self.action_ent_coef is not None:
+        if self._action_entropy_coef is not None:
             actor_loss = actor_loss + alpha * pi.log_prob_a.mean()
         if self.actor_l2_coef:
             assert pi.gaussian is not None
             actor_loss = actor_loss + losses.gaussian_l2_penalty(pi.gaussian, self.actor_l2_coef)
         logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
-        if self.action_ent_coef is not None:
+        if self._action_entropy_coef is not None:
             logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())
         if q_log_w is not None and v_log_w is not None:
             logged["bottleneck_q"] = q_log_w.mean()

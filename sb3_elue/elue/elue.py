@@ -1,7 +1,7 @@
 """ELUE: embedding learning and evaluation of uncertainty (Imagawa, Hiraoka, Tsuruoka), meta-training (Algorithm 1)."""
 
 import math
-from typing import Any, ClassVar, Literal, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -20,21 +20,14 @@ from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
 from sb3_elue.elue.diagnostics import belief_diagnostics
 from sb3_elue.elue.embedding import (
-    EMBEDDING_REDUCTIONS,
-    EMBEDDING_TARGETS,
     EmbeddingModel,
     EmbeddingReduction,
     EmbeddingTarget,
     embedding_loss_of_rows,
 )
+from sb3_elue.elue.options import ContextSizes, ContextSource, check_context_arguments, check_embedding_arguments
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 
-# How many transitions the training contexts hold (ELUE's context_sizes)
-ContextSizes = Literal["uniform", "max"]
-CONTEXT_SIZES = ("uniform", "max")
-# Where the training contexts come from (ELUE's context_source)
-ContextSource = Literal["buffer", "trajectory"]
-CONTEXT_SOURCES = ("buffer", "trajectory")
 # Under autocast, the beliefs' context rows are padded to a multiple of this (ELUE._context_rows)
 CONTEXT_ROW_BUCKET = 64
 EMBEDDING_LOGS = ("embedding_loss", "reward_nll", "state_nll", "kl")  # the fields of EmbeddingLoss, as logged
@@ -191,8 +184,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        _check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
-        _check_context_arguments(context_sizes, context_source)
+        check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
+        check_context_arguments(context_sizes, context_source)
         check_autocast(autocast)
         check_initial_actions(initial_actions)
         super().__init__(
@@ -554,29 +547,3 @@ class ELUE(MetaOffPolicyAlgorithm):
         if isinstance(self.policy, AdaptedBeliefPolicy) and mode.train_belief:
             return {"belief_change": self.policy.belief_change()}
         return {}
-
-
-def _check_context_arguments(context_sizes: str, context_source: str) -> None:
-    if context_sizes not in CONTEXT_SIZES:
-        raise ValueError(
-            f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
-            f"got {context_sizes!r}."
-        )
-    if context_source not in CONTEXT_SOURCES:
-        raise ValueError(
-            f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
-            f"of one stored trial), got {context_source!r}."
-        )
-
-
-def _check_embedding_arguments(
-    max_context: int, embedding_reduction: str, embedding_target: str, embedding_train_freq: int
-) -> None:
-    if max_context < 1:
-        raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
-    if embedding_reduction not in EMBEDDING_REDUCTIONS:
-        raise ValueError(f"embedding_reduction must be one of {EMBEDDING_REDUCTIONS}, got {embedding_reduction!r}.")
-    if embedding_target not in EMBEDDING_TARGETS:
-        raise ValueError(f"embedding_target must be one of {EMBEDDING_TARGETS}, got {embedding_target!r}.")
-    if embedding_train_freq < 1:
-        raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")

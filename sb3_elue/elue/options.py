@@ -1,0 +1,38 @@
+"""The values ELUE's training-context and embedding options take, and the checks of its constructor's arguments."""
+
+from typing import Literal
+
+from sb3_elue.elue.embedding import EMBEDDING_REDUCTIONS, EMBEDDING_TARGETS
+
+# How many transitions the training contexts hold (ELUE's context_sizes)
+ContextSizes = Literal["uniform", "max"]
+CONTEXT_SIZES = ("uniform", "max")
+# Where the training contexts come from (ELUE's context_source)
+ContextSource = Literal["buffer", "trajectory"]
+CONTEXT_SOURCES = ("buffer", "trajectory")
+
+
+def check_context_arguments(context_sizes: str, context_source: str) -> None:
+    if context_sizes not in CONTEXT_SIZES:
+        raise ValueError(
+            f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
+            f"got {context_sizes!r}."
+        )
+    if context_source not in CONTEXT_SOURCES:
+        raise ValueError(
+            f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
+            f"of one stored trial), got {context_source!r}."
+        )
+
+
+def check_embedding_arguments(
+    max_context: int, embedding_reduction: str, embedding_target: str, embedding_train_freq: int
+) -> None:
+    if max_context < 1:
+        raise ValueError(f"max_context must be >= 1 (transitions in a context), got {max_context}.")
+    if embedding_reduction not in EMBEDDING_REDUCTIONS:
+        raise ValueError(f"embedding_reduction must be one of {EMBEDDING_REDUCTIONS}, got {embedding_reduction!r}.")
+    if embedding_target not in EMBEDDING_TARGETS:
+        raise ValueError(f"embedding_target must be one of {EMBEDDING_TARGETS}, got {embedding_target!r}.")
+    if embedding_train_freq < 1:
+        raise ValueError(f"embedding_train_freq must be >= 1, got {embedding_train_freq}.")

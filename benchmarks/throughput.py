@@ -47,7 +47,9 @@ def apply_timing_arguments(parser: argparse.ArgumentParser, args: argparse.Names
     return CLOCKS[args.clock]
 
 
-def collected_models(batch_size: int, collect: int, device: str, meta_batch_size: int = 16) -> tuple[SAC, ELUE]:
+def collected_models(
+    batch_size: int, collect: int, device: str, meta_batch_size: int = 16, elue_kwargs: dict | None = None
+) -> tuple[SAC, ELUE]:
     """SAC and ELUE with widths [256, 256], each after ``collect`` random steps of ML1-reach-v3 (no update yet)."""
     sac = SAC(
         "MlpPolicy",
@@ -59,13 +61,16 @@ def collected_models(batch_size: int, collect: int, device: str, meta_batch_size
         seed=0,
     )
     sac.learn(collect)  # random actions only: learning_starts == collect
-    return sac, collected_elue(batch_size, collect, device, meta_batch_size)
+    return sac, collected_elue(batch_size, collect, device, meta_batch_size, elue_kwargs)
 
 
-def collected_elue(batch_size: int, collect: int, device: str, meta_batch_size: int = 16, autocast: str | None = None) -> ELUE:
-    """ELUE with widths [256, 256] after ``collect`` random steps of ML1-reach-v3 (seed 0: the same data each time)."""
-    # passed only when set, so that the script also times code from before the option (a "before" checkout)
-    options = {} if autocast is None else {"autocast": autocast}
+def collected_elue(batch_size: int, collect: int, device: str, meta_batch_size: int = 16, options: dict | None = None) -> ELUE:
+    """
+    ELUE with widths [256, 256] after ``collect`` random steps of ML1-reach-v3 (seed 0: the same data each time).
+
+    :param options: further constructor arguments (e.g. ``autocast``), passed only when given, so that the script also
+        times code from before an option (a "before" checkout)
+    """
     elue = ELUE(
         "BeliefPolicy",
         make_meta_vec_env(ENV_ID, seed=0),
@@ -76,7 +81,7 @@ def collected_elue(batch_size: int, collect: int, device: str, meta_batch_size: 
         policy_kwargs=dict(net_arch=NET_ARCH),
         device=device,
         seed=0,
-        **options,
+        **(options or {}),
     )
     elue.learn(collect)
     return elue
@@ -105,6 +110,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per algorithm (median reported)")
     parser.add_argument("--collect", type=int, default=6000, help="random environment steps collected first (about 20 trials)")
     parser.add_argument("--autocast", choices=["bf16"], default=None, help="also time ELUE(autocast=...)")
+    parser.add_argument(
+        "--elue-kwargs", type=json.loads, default=None, help='JSON dict of ELUE arguments, e.g. \'{"ent_coef": "auto"}\''
+    )
     add_timing_arguments(parser)
     parser.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = parser.parse_args()
@@ -135,11 +143,12 @@ def main() -> None:
 
 def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: int, meta_batch_size: int) -> dict:
     """Median updates per second of SAC, ELUE (and ELUE under autocast) at one batch size, interleaved."""
-    sac, elue = collected_models(batch_size, args.collect, args.device, meta_batch_size)
+    sac, elue = collected_models(batch_size, args.collect, args.device, meta_batch_size, args.elue_kwargs)
     models = {"sac": sac, "elue": elue}
     if args.autocast:
         # the same seed and data, so the same weights: only the precision differs
-        models["elue_autocast"] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, args.autocast)
+        autocast_options = {**(args.elue_kwargs or {}), "autocast": args.autocast}
+        models["elue_autocast"] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, autocast_options)
     # Interleave the models so that load on the machine hits them alike.
     rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(args.repeats):
@@ -152,6 +161,7 @@ def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: in
         "net_arch": NET_ARCH,
         "threads": th.get_num_threads(),
         "clock": args.clock,
+        "elue_kwargs": args.elue_kwargs or {},
         **{f"{name}_updates_per_s": float(np.median(values)) for name, values in rates.items()},
     }
     row["ratio"] = row["elue_updates_per_s"] / row["sac_updates_per_s"]

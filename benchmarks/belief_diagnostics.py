@@ -1,7 +1,8 @@
 """Belief diagnostics of a saved ELUE model: is its belief broken (over-confident, uninformative, unused) or slow?
 
     python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
-        [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--replay-buffer PATH] [--json OUT]
+        [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory]
+        [--replay-buffer PATH] [--json OUT]
 
 The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
 loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or filled by running the model's own
@@ -22,6 +23,7 @@ import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
+from sb3_elue.elue.options import CONTEXT_SOURCES
 
 DEFAULT_STEPS = 2000
 
@@ -83,6 +85,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--tasks", type=int, default=8, help="tasks evaluated (at most)")
     parser.add_argument("--contexts", type=int, default=8, help="resampled contexts per task")
     parser.add_argument("--context-size", type=int, default=None, help="transitions per context (default max_context)")
+    parser.add_argument(
+        "--context-source",
+        choices=CONTEXT_SOURCES,
+        default="buffer",
+        help="contexts drawn uniformly from the task's buffer, or the first k transitions of a stored trial (in-trial)",
+    )
     parser.add_argument("--heldout", type=int, default=16, help="held-out transitions scored per context")
     parser.add_argument("--replay-buffer", default=None, help="replay buffer file (model.save_replay_buffer)")
     parser.add_argument("--device", default="cpu", help="torch device")
@@ -104,7 +112,9 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     context_size = model.max_context if args.context_size is None else args.context_size
 
     start = time.perf_counter()
-    metrics = belief_diagnostics(model, args.tasks, args.contexts, context_size, n_heldout=args.heldout, seed=args.seed)
+    metrics = belief_diagnostics(
+        model, args.tasks, args.contexts, context_size, args.heldout, args.seed, context_source=args.context_source
+    )
     elapsed_ms = 1000 * (time.perf_counter() - start)
     n_evaluated = min(len(tasks), args.tasks)
     source = "loaded" if args.replay_buffer is not None else "collected"
@@ -112,7 +122,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         source += f" + {steps} steps collected"
     print(
         f"{args.model} on {args.env}: {model.replay_buffer.size()} transitions of {len(tasks)} tasks ({source}); "
-        f"{n_evaluated} tasks x {args.contexts} contexts of {context_size} transitions, {elapsed_ms:.1f} ms"
+        f"{n_evaluated} tasks x {args.contexts} contexts of {context_size} transitions ({args.context_source}), "
+        f"{elapsed_ms:.1f} ms"
     )
     if n_evaluated < args.tasks:
         print(f"note: only {n_evaluated} tasks hold data (asked for {args.tasks}); collect more steps for more tasks")
@@ -134,6 +145,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             "tasks_evaluated": int(n_evaluated),
             "contexts": args.contexts,
             "context_size": int(context_size),
+            "context_source": args.context_source,
             "heldout": args.heldout,
             "transitions": int(model.replay_buffer.size()),
             "elapsed_ms": elapsed_ms,

@@ -69,6 +69,27 @@ def test_keys_finite_and_consistent(model):
     assert all(math.isfinite(value) for value in belief_diagnostics(model, n_tasks=100).values())
 
 
+def test_in_trial_contexts_are_the_start_of_a_stored_trial(model):
+    from sb3_elue.elue.diagnostics import _draw
+
+    obs_dim = model.embedding.obs_dim
+    tasks = np.repeat(model.replay_buffer.task_ids()[:3], 4)
+    k = 8  # within the first of PointGoal's 20-step episodes
+    for source, in_order in (("trajectory", True), ("buffer", False)):
+        context, held_out = _draw(model.replay_buffer, tasks, k, 5, 0, source)
+        assert context.shape[:2] == (len(tasks), k) and held_out.shape[:2] == (len(tasks), 5)
+        # consecutive steps of one trial: each transition's next state is the following one's state
+        chained = th.allclose(context[:, :-1, -obs_dim:], context[:, 1:, :obs_dim])
+        assert chained == in_order, source
+    # 400 steps hold one trial per task: every in-trial context of a task is that trial's start, so mu cannot move
+    assert all(model.replay_buffer._trial_starts[slot].sum() == 1 for slot in range(model.replay_buffer._n_slots))
+    metrics = belief_diagnostics(model, context_size=k, context_source="trajectory", seed=0)
+    assert metrics["mu_within_std"] == 0.0 and metrics["sigma_over_within"] == math.inf
+    assert belief_diagnostics(model, context_size=k, seed=0)["mu_within_std"] > 0.0
+    with pytest.raises(ValueError, match="context_source must be one of"):
+        belief_diagnostics(model, context_source="episodes")
+
+
 def test_seed_reproducible_and_leaves_numpy_rng():
     model = collected_model(200)
     state = np.random.get_state()

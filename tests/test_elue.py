@@ -121,9 +121,12 @@ def test_training_contexts_hold_the_sizes_asked_for(tiny_elue, context_sizes):
         assert {1, k} <= sizes["embedding"] and {0, k - 1} <= sizes["rl"]
 
 
-@pytest.mark.parametrize("context_source", ["buffer", "trajectory"])
-def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_source):
-    model = tiny_elue(context_source=context_source)
+@pytest.mark.parametrize(
+    "context_source, embedding_target",
+    [("buffer", "context"), ("trajectory", "context"), ("buffer", "held_out"), ("trajectory", "held_out")],
+)
+def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_source, embedding_target):
+    model = tiny_elue(context_source=context_source, embedding_target=embedding_target)
     buffer, calls = model.replay_buffer, {"sample_task_prefixes": 0, "sample_trial_prefixes": 0}
 
     def counted(name):
@@ -139,7 +142,12 @@ def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_sou
         setattr(buffer, name, counted(name))
     model.learn(TINY["learning_starts"] + 20)
     used = "sample_trial_prefixes" if context_source == "trajectory" else "sample_task_prefixes"
-    assert calls[used] > 0 and sum(calls.values()) == calls[used]
+    if context_source == "trajectory" and embedding_target == "held_out":
+        # the decoders' targets are uniform draws from the whole task buffer, one per embedding step
+        assert calls["sample_trial_prefixes"] > 0
+        assert calls["sample_task_prefixes"] == model._n_embedding_updates
+    else:
+        assert calls[used] > 0 and sum(calls.values()) == calls[used]
     assert buffer._trial_starts[: buffer._n_slots].any(), "the env's new_task flags are stored"
 
 

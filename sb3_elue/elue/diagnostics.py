@@ -18,6 +18,7 @@ import torch as th
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.losses import kl_to_standard_normal
 from sb3_elue.elue.embedding import EmbeddingModel
+from sb3_elue.elue.options import ContextSource, check_context_source
 
 if TYPE_CHECKING:
     from sb3_elue.elue.elue import ELUE
@@ -62,14 +63,17 @@ def belief_diagnostics(
     context_size: int | None = None,
     n_heldout: int = 16,
     seed: int | None = None,
+    context_source: ContextSource = "buffer",
 ) -> dict[str, float]:
     """
     Diagnostics of ELUE's belief on the data in ``model.replay_buffer`` (no gradient, no parameter change).
 
     On up to ``n_tasks`` tasks with data (evenly spaced among ``replay_buffer.task_ids()``), ``n_contexts`` contexts of
-    ``context_size`` transitions each are drawn from the task's buffer (uniformly with replacement, as in training) and
-    encoded into N(mu, sigma); a fresh draw of ``n_heldout`` transitions of the task per context gives the held-out
-    transitions that the decoders score. Returned (plain floats):
+    ``context_size`` transitions each are drawn from the task's buffer (``context_source="buffer"``: uniformly with
+    replacement, as in training at the default; ``"trajectory"``: the first ``context_size`` transitions of a stored
+    trial, in order, as the online belief sees them in the first steps of a trial) and encoded into N(mu, sigma); a
+    fresh uniform draw of ``n_heldout`` transitions of the task per context gives the held-out transitions that the
+    decoders score. Returned (plain floats):
 
     - ``kl``: mean KL(q(z | c) || N(0, I)) in nats, summed over latent dimensions;
     - ``sigma``: mean posterior standard deviation (over contexts and latent dimensions);
@@ -106,14 +110,16 @@ def belief_diagnostics(
     :param context_size: transitions per context (default ``model.max_context``)
     :param n_heldout: held-out transitions scored by the decoders per context
     :param seed: seed of the draws (None: numpy's global RNG, advanced by the call)
+    :param context_source: ``"buffer"`` (uniform draws) or ``"trajectory"`` (trial prefixes); see above
     :return: the metrics above, keyed by name (see ``BELIEF_METRICS``)
     """
     embedding: EmbeddingModel | None = getattr(model, "embedding", None)
     k = int(model.max_context if context_size is None else context_size)
     tasks = _check_arguments(embedding, model.replay_buffer, n_tasks, n_contexts, k, n_heldout)
+    check_context_source(context_source)
     assert embedding is not None
     rows = np.repeat(tasks, n_contexts)  # task-major: row t * n_contexts + j is context j of task t
-    context, held_out = _draw(model.replay_buffer, rows, k, n_heldout, seed)
+    context, held_out = _draw(model.replay_buffer, rows, k, n_heldout, seed, context_source)
     with th.no_grad():
         mask = th.ones(context.shape[0], k, 1, device=context.device)
         mu, sigma = embedding.encoder.posterior(*embedding.encoder.context_sum(context, mask))  # [tasks * contexts, latent]
@@ -156,7 +162,12 @@ def _check_arguments(
 
 
 def _draw(
-    buffer: MultiTaskReplayBuffer, rows: np.ndarray, context_size: int, n_heldout: int, seed: int | None
+    buffer: MultiTaskReplayBuffer,
+    rows: np.ndarray,
+    context_size: int,
+    n_heldout: int,
+    seed: int | None,
+    context_source: ContextSource,
 ) -> tuple[th.Tensor, th.Tensor]:
     """A context and held-out transitions for each row's task; with ``seed``, numpy's global state is kept."""
     saved_rng = None
@@ -164,7 +175,12 @@ def _draw(
         saved_rng = np.random.get_state()
         np.random.seed(seed)
     try:
-        context = buffer.sample_tasks(rows, context_size).transitions()
+        if context_source == "trajectory":
+            lengths = np.full(len(rows), context_size)
+            flat = buffer.sample_trial_prefixes(rows, context_size, lengths).transitions()
+            context = flat.reshape(len(rows), context_size, -1)
+        else:
+            context = buffer.sample_tasks(rows, context_size).transitions()
         held_out = buffer.sample_tasks(rows, n_heldout).transitions()
     finally:
         if saved_rng is not None:

@@ -341,7 +341,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         the first k_i of ``width`` transitions sampled per task (numpy's stream as ``sample_tasks``; no row beyond
         a context is gathered or encoded), uniform draws or the start of a stored trial (``context_source``).
 
-        :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second)
+        :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second,
+            always drawn uniformly)
         :param pad: pad the rows with zero transitions (of task 0) to a multiple of ``CONTEXT_ROW_BUCKET``, for
             bf16 autocast: oneDNN compiles a bf16 matmul kernel for each new shape (milliseconds each), and sum k_i
             differs at every step, so every matmul on the contexts would compile afresh
@@ -355,7 +356,10 @@ class ELUE(MetaOffPolicyAlgorithm):
             sample = self.replay_buffer.sample_trial_prefixes
         else:
             sample = self.replay_buffer.sample_task_prefixes
-        rows = [sample(tasks, width, lengths).transitions() for _ in range(draws)]
+        rows = [sample(tasks, width, lengths).transitions()]
+        # held-out targets are uniform draws from the whole task buffer, whatever the contexts' source: a trial
+        # prefix must then predict the task's transitions everywhere, not only those near the trial's start
+        rows += [self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions() for _ in range(draws - 1)]
         n_rows = None
         if pad:
             n_rows = len(task_of_row)

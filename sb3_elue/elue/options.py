@@ -18,6 +18,10 @@ def check_context_arguments(context_sizes: str, context_source: str) -> None:
             f"context_sizes must be one of {CONTEXT_SIZES} (k uniform in [1, max_context], or always max_context), "
             f"got {context_sizes!r}."
         )
+    check_context_source(context_source)
+
+
+def check_context_source(context_source: str) -> None:
     if context_source not in CONTEXT_SOURCES:
         raise ValueError(
             f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "

@@ -2,7 +2,7 @@
 
     python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
         [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory]
-        [--replay-buffer PATH] [--json OUT]
+        [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--json OUT]
 
 The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
 loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or filled by running the model's own
@@ -10,6 +10,11 @@ loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or 
 ``learning_starts=0`` and ``gradient_steps=0``: SB3 then never calls ``train``, and the parameters are checked to be
 unchanged afterwards. Then ``sb3_elue.elue.diagnostics.belief_diagnostics`` runs, and the metrics are printed with
 a healthy range each (see docs/diagnostics.md) and optionally written as JSON.
+
+``--refit-steps N`` asks what other embedding options would make of the belief on the same data, without the
+hours of an RL run: after the diagnostics of the model as saved, N embedding steps alone (no RL step) run on the
+buffer with ``--refit-kwargs`` in place of the model's own options (e.g. ``'{"context_source": "trajectory",
+"embedding_target": "held_out"}'``), and the diagnostics run again. Only the copy in memory changes, never the file.
 """
 
 import argparse
@@ -22,8 +27,9 @@ import numpy as np
 import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.common.train_logs import new_train_logs
 from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
-from sb3_elue.elue.options import CONTEXT_SOURCES
+from sb3_elue.elue.options import CONTEXT_SOURCES, check_context_arguments, check_embedding_arguments
 
 DEFAULT_STEPS = 2000
 
@@ -47,6 +53,27 @@ HEALTHY: dict[str, str] = {
 }
 
 
+# ELUE's embedding options that a refit may set: the attributes its embedding step reads
+REFIT_OPTIONS = ("context_source", "context_sizes", "embedding_target", "embedding_reduction", "kl_weight")
+
+
+def refit_embedding(model: ELUE, steps: int, options: dict[str, Any]) -> None:
+    """``steps`` embedding steps alone on the model's replay buffer, with ``options`` set on the model first."""
+    unknown = sorted(set(options) - set(REFIT_OPTIONS))
+    if unknown:
+        raise ValueError(f"--refit-kwargs accepts only {REFIT_OPTIONS}, got {unknown}.")
+    chosen = {name: options.get(name, getattr(model, name)) for name in REFIT_OPTIONS}
+    check_context_arguments(chosen["context_sizes"], chosen["context_source"])
+    check_embedding_arguments(
+        model.max_context, chosen["embedding_reduction"], chosen["embedding_target"], model.embedding_train_freq
+    )
+    for name, value in chosen.items():
+        setattr(model, name, value)
+    logs = new_train_logs()
+    for _ in range(steps):
+        model._embedding_step(logs)
+
+
 def parameter_snapshot(model: ELUE) -> dict[str, th.Tensor]:
     return {name: tensor.detach().clone() for name, tensor in model.policy.state_dict().items()}
 
@@ -64,6 +91,10 @@ def collect(model: ELUE, steps: int) -> None:
     changed = [name for name, tensor in before.items() if not th.equal(tensor, after[name])]
     if changed:
         raise RuntimeError(f"collection changed parameters {changed[:5]}: the diagnostics would not be of the saved model.")
+
+
+def json_metrics(metrics: dict[str, float]) -> dict[str, float | str]:
+    return {name: (value if np.isfinite(value) else str(value)) for name, value in metrics.items()}
 
 
 def format_table(metrics: dict[str, float]) -> str:
@@ -93,6 +124,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--heldout", type=int, default=16, help="held-out transitions scored per context")
     parser.add_argument("--replay-buffer", default=None, help="replay buffer file (model.save_replay_buffer)")
+    parser.add_argument("--refit-steps", type=int, default=0, help="embedding steps alone, then diagnose again")
+    parser.add_argument(
+        "--refit-kwargs", type=json.loads, default={}, help=f"JSON dict of embedding options for the refit {REFIT_OPTIONS}"
+    )
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument("--json", default=None, help="also write the metrics and the settings to this JSON file")
     return parser.parse_args(argv)
@@ -111,11 +146,18 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     tasks = model.replay_buffer.task_ids()
     context_size = model.max_context if args.context_size is None else args.context_size
 
+    def diagnose() -> dict[str, float]:
+        return belief_diagnostics(
+            model, args.tasks, args.contexts, context_size, args.heldout, args.seed, context_source=args.context_source
+        )
+
     start = time.perf_counter()
-    metrics = belief_diagnostics(
-        model, args.tasks, args.contexts, context_size, args.heldout, args.seed, context_source=args.context_source
-    )
+    metrics = diagnose()
     elapsed_ms = 1000 * (time.perf_counter() - start)
+    refitted = None
+    if args.refit_steps > 0:
+        refit_embedding(model, args.refit_steps, args.refit_kwargs)
+        refitted = diagnose()
     n_evaluated = min(len(tasks), args.tasks)
     source = "loaded" if args.replay_buffer is not None else "collected"
     if args.replay_buffer is not None and steps > 0:
@@ -132,6 +174,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         f"log(tasks with data) = {math.log(len(tasks)):.2f} nats"
     )
     print(format_table(metrics))
+    if refitted is not None:
+        options = args.refit_kwargs or "the model's own options"
+        print(f"\nafter {args.refit_steps} embedding steps alone with {options}:")
+        print(format_table(refitted))
 
     if args.json is not None:
         report: dict[str, Any] = {
@@ -149,8 +195,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             "heldout": args.heldout,
             "transitions": int(model.replay_buffer.size()),
             "elapsed_ms": elapsed_ms,
-            "metrics": {name: (value if np.isfinite(value) else str(value)) for name, value in metrics.items()},
+            "metrics": json_metrics(metrics),
         }
+        if refitted is not None:
+            report.update(refit_steps=args.refit_steps, refit_kwargs=args.refit_kwargs, refitted=json_metrics(refitted))
         with open(args.json, "w") as file:
             json.dump(report, file, indent=1)
         print(f"wrote {args.json}")

@@ -170,6 +170,24 @@ def test_cli_end_to_end(tmp_path, capsys):
     assert th.equal(before, parameters(ELUE.load(tmp_path / "model.zip")))
 
 
+def test_cli_refit_changes_the_belief_in_memory_only(tmp_path):
+    cli = load_cli()
+    model = collected_model(200)
+    model.save(tmp_path / "model")
+    out = tmp_path / "report.json"
+    refit = ["--refit-steps", "30", "--refit-kwargs", '{"context_source": "trajectory", "embedding_target": "held_out"}']
+    args = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--tasks", "4", "--contexts", "4", "--steps", "200"]
+    metrics = cli.main([*args, *refit, "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert report["metrics"] == metrics and report["refit_steps"] == 30
+    assert report["refitted"] != report["metrics"], "30 embedding steps move the belief"
+    assert th.equal(parameters(model), parameters(ELUE.load(tmp_path / "model.zip"))), "the saved model is unchanged"
+    with pytest.raises(ValueError, match="accepts only"):
+        cli.main([*args, "--refit-steps", "1", "--refit-kwargs", '{"learning_rate": 1.0}'])
+    with pytest.raises(ValueError, match="context_source must be one of"):
+        cli.main([*args, "--refit-steps", "1", "--refit-kwargs", '{"context_source": "episodes"}'])
+
+
 def test_cli_collection_changes_no_parameter():
     cli = load_cli()
     model = collected_model(40)

@@ -1,11 +1,8 @@
 """
-The task families: the MetaTaskEnv contract, seeding, splits, vectorisation, argument checks, the ids (module prefix,
-listing, unknown ids) and rendering.
+The task families: the MetaTaskEnv contract, seeding, splits, vectorisation, the MuJoCo and Meta-World specifics and
+argument checks (the ids: test_env_ids.py; rendering: test_rendering.py).
 """
 
-import importlib.util
-import inspect
-import json
 import pickle
 import subprocess
 import sys
@@ -29,17 +26,12 @@ from sb3_elue.envs import (
     OBSERVATION_KEY,
     TRANSITION_KEY,
     MetaTaskEnv,
-    NoDisplayError,
-    check_env_id,
-    families,
     make_meta_vec_env,
 )
-from sb3_elue.envs.__main__ import main as list_families
 from sb3_elue.envs.meta_env import split_transition
 from sb3_elue.envs.metaworld import ML1_ENV_NAMES, make_ml1, make_ml10
 from sb3_elue.envs.mujoco import ANT_DIRECTIONS, make_ant_fwd_back, make_half_cheetah_vel, make_humanoid_dir
 from sb3_elue.envs.point import PointGoalEnv, make_point_goal, make_point_rotation
-from sb3_elue.envs.registry import _parameter_docs
 
 EPISODE_STEPS = 15  # short episodes keep the contract checks fast
 
@@ -387,220 +379,3 @@ def test_point_rotation_tasks_differ_in_dynamics_only():
         rewards_at_same_point.append(-float(np.linalg.norm(obs["observation"] - np.array([1.0, 0.0]))))
         assert reward == pytest.approx(rewards_at_same_point[-1], abs=1e-6)  # one reward function for every task
     assert not np.allclose(moves[0], moves[1])
-
-
-# ---------------------------------------------------------------- ids: module prefix, listing, unknown ids
-NON_METAWORLD_IDS = [
-    "sb3_elue/PointGoal-v0",
-    "sb3_elue/PointRotation-v0",
-    "sb3_elue/HalfCheetahVel-v0",
-    "sb3_elue/AntFwdBack-v0",
-    "sb3_elue/HumanoidDir-v0",
-    "sb3_elue/HopperRandParams-v0",
-    "sb3_elue/Walker2dRandParams-v0",
-]
-METAWORLD_IDS = ["sb3_elue/ML1-reach-v3", "sb3_elue/ML10", "sb3_elue/ML45"]
-# Run in a fresh interpreter that never imports sb3_elue: gymnasium imports it for the "sb3_elue:" prefix.
-MODULE_PREFIX_SCRIPT = f"""
-import json, sys
-import gymnasium as gym
-from stable_baselines3.common.env_util import make_vec_env
-result = {{"imported_before": "sb3_elue" in sys.modules, "made": {{}}, "factory_reached": {{}}}}
-for env_id in {NON_METAWORLD_IDS!r}:
-    env = gym.make("sb3_elue:" + env_id, num_tasks=1, max_episode_steps=3)
-    result["made"][env_id] = [type(env.unwrapped).__name__, sorted(env.reset(seed=0)[0])]
-for env_id in {METAWORLD_IDS!r}:
-    # Building the benchmarks takes seconds (ML45: 30 s); the factory's own split check shows the id resolved to it.
-    try:
-        gym.make("sb3_elue:" + env_id, split="neither")
-    except ValueError as error:
-        result["factory_reached"][env_id] = "split must be one of" in str(error)
-vec_env = make_vec_env("sb3_elue:sb3_elue/PointGoal-v0", n_envs=2, seed=0)
-result["vec_obs"] = list(vec_env.reset()["observation"].shape)
-print(json.dumps(result))
-"""
-
-
-def test_module_prefix_makes_every_family_without_importing_sb3_elue():
-    """Gymnasium 1.x has no entry-point plugins: "sb3_elue:<id>" is how an id resolves without `import sb3_elue`."""
-    output = subprocess.run([sys.executable, "-c", MODULE_PREFIX_SCRIPT], capture_output=True, text=True, check=True)
-    result = json.loads(output.stdout.strip().splitlines()[-1])
-    assert not result["imported_before"]
-    assert result["made"] == {env_id: ["MetaTaskEnv", sorted(CONTRACT_KEYS)] for env_id in NON_METAWORLD_IDS}
-    assert result["factory_reached"] == dict.fromkeys(METAWORLD_IDS, True)
-    assert result["vec_obs"] == [2, 2]
-
-
-def test_make_meta_vec_env_takes_the_module_prefix():
-    vec_env = make_meta_vec_env("sb3_elue:sb3_elue/PointGoal-v0", n_envs=2, seed=0, max_episode_steps=30)
-    assert vec_env.reset()[OBSERVATION_KEY].shape == (2, 2)
-    assert vec_env.envs[0].unwrapped.env.max_episode_steps == 30  # still reaches the factory, not a TimeLimit
-    vec_env.close()
-
-
-def test_unknown_id_lists_the_families_and_the_closest_id():
-    with pytest.raises(gym.error.NameNotFound, match="Did you mean 'sb3_elue/PointGoal-v0'") as error:
-        make_meta_vec_env("sb3_elue/PointGoals-v0")
-    message = str(error.value)
-    assert all(family.name in message for family in families()) and "python -m sb3_elue.envs" in message
-    with pytest.raises(gym.error.NameNotFound, match="Did you mean 'sb3_elue/ML1-pick-place-v3'"):
-        check_env_id("sb3_elue/ML1-pick-plce-v3")
-    with pytest.raises(gym.error.NameNotFound, match="task families are") as far_off:
-        check_env_id("sb3_elue/Cartpole-v1")
-    assert "Did you mean" not in str(far_off.value)  # no close id, no guess
-    with pytest.raises(gym.error.NameNotFound, match="doesn't exist"):  # gym.make itself keeps gymnasium's error
-        gym.make("sb3_elue/PointGoals-v0")
-
-
-def test_check_env_id_resolves_prefixes_and_leaves_other_ids_to_gymnasium():
-    assert check_env_id("sb3_elue:sb3_elue/PointGoal-v0") == "sb3_elue/PointGoal-v0"
-    assert check_env_id("CartPole-v1") == "CartPole-v1"
-    with pytest.raises(gym.error.Error):
-        check_env_id("CartPol-v1")
-    with pytest.raises(ModuleNotFoundError, match="module prefix 'sb3_elu'"):
-        check_env_id("sb3_elu:sb3_elue/PointGoal-v0")
-
-
-def test_listing_shows_every_id_with_the_factory_defaults(capsys):
-    assert list_families([]) == 0
-    listing = capsys.readouterr().out
-    ids = [spec.id for spec in gym.registry.values() if spec.namespace == "sb3_elue"]
-    assert len(ids) == 59
-    for env_id in ids:
-        assert env_id in listing or env_id.removeprefix("sb3_elue/ML1-") in listing
-    point_goal = listing.split("sb3_elue/PointGoal-v0")[1].split("\n\n")[0]
-    for default in ("episodes_per_task=2", "sparse=False", "max_episode_steps=20", "num_test_tasks=24", "render_mode=None"):
-        assert default in point_goal
-    ml1 = listing.split("sb3_elue/ML1-<task>-v3")[1].split("\n\n")[0]
-    assert "num_tasks=20" in ml1 and "camera_name='corner2'" in ml1
-    assert "task_name" not in listing and "robot=" not in listing  # fixed by the registration, not arguments
-
-
-def test_listing_of_one_id_describes_its_arguments(capsys):
-    assert list_families(["sb3_elue/HopperRandParams-v0"]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("sb3_elue/HopperRandParams-v0")
-    assert "    num_test_tasks=10        size of the test split (PEARL's 10)" in lines  # default and :param: text
-    assert list_families(["sb3_elue/PointGoals-v0"]) == 2
-    assert "Did you mean 'sb3_elue/PointGoal-v0'" in capsys.readouterr().err
-
-
-def test_every_factory_describes_every_argument():
-    """The factories' docstrings are written by task_family from the shared descriptions and the family's own."""
-    for family in families():
-        docs = _parameter_docs(family.factory())
-        assert all(docs.get(p.name) for p in family.parameters()), family.name
-        assert set(docs) == set(inspect.signature(family.factory()).parameters), family.name
-    assert _parameter_docs(make_point_rotation)["task_seed"] == "seed of the benchmark's angle draw"
-
-
-# ---------------------------------------------------------------- rendering
-def check_frame(frame: Any, height: int = 48, width: int = 64) -> np.ndarray:
-    assert isinstance(frame, np.ndarray) and frame.shape == (height, width, 3) and frame.dtype == np.uint8
-    assert frame.std() > 10  # a scene, not a blank frame
-    return frame
-
-
-def test_mujoco_frames_render_headless_without_mujoco_gl():
-    """MuJoCo's default backend (glfw) aborts the process without a display: the families fall back to EGL."""
-    import os
-
-    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY")}
-    code = (
-        "import gymnasium as gym, os, sb3_elue\n"
-        "e = gym.make('sb3_elue/HalfCheetahVel-v0', render_mode='rgb_array', width=64, height=48, num_tasks=2)\n"
-        "e.reset(seed=0)\n"
-        "print(e.render().shape, os.environ['MUJOCO_GL'])"
-    )
-    result = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr[-2000:]
-    assert result.stdout.strip() == "(48, 64, 3) egl"
-
-
-@pytest.mark.parametrize("env_id", [*NON_METAWORLD_IDS, "sb3_elue/ML1-reach-v3"])
-def test_rgb_array_frames(env_id):
-    env = gym.make(env_id, render_mode="rgb_array", width=64, height=48, num_tasks=2, max_episode_steps=5)
-    assert env.render_mode == "rgb_array" and env.metadata["render_fps"] > 0  # what video recorders read
-    env.reset(seed=0)
-    first = check_frame(env.render())
-    if env_id.startswith("sb3_elue/ML1"):  # Meta-World's corner cameras render upside down: turned upright
-        np.testing.assert_array_equal(first, env.unwrapped.env.sawyer_env.render()[::-1])
-    for _ in range(3):
-        env.step(env.action_space.high)
-    assert not np.array_equal(check_frame(env.render()), first)  # the frame follows the state
-    env.close()
-
-
-def test_ml10_renders_every_env_class():
-    """A class's Sawyer env is made when its first task is set, with the same rendering (ML45 works alike, 30 s)."""
-    kwargs = dict(num_tasks=2, episodes_per_task=1, max_episode_steps=5, task_sampling="cycle")
-    env = make_ml10(render_mode="rgb_array", width=64, height=48, **kwargs)
-    frames = []
-    for expected_class in ("reach-v3", "push-v3"):
-        env.reset()
-        assert env.env.env_name == expected_class
-        frames.append(check_frame(env.render()))
-    assert not np.array_equal(*frames)
-    env.close()
-
-
-@pytest.mark.parametrize("family", ["PointGoal", "ML1-reach", "HalfCheetahVel"])
-def test_render_without_render_mode_warns_and_gives_no_frame(envs, family):
-    assert envs[family].render_mode is None
-    with pytest.warns(UserWarning, match="render_mode='rgb_array'"):
-        assert envs[family].render() is None
-
-
-def test_point_frames_show_the_goal():
-    env = make_point_goal(split="test", num_tasks=2, render_mode="rgb_array", width=96, height=96, task_sampling="cycle")
-    frames = []
-    for task in (0, 1):
-        env.reset(options={"task": task})
-        frames.append(env.render())
-    assert not np.array_equal(frames[0], frames[1])  # the same start, different goals
-    env.close()
-
-
-def test_unknown_render_mode_rejected():
-    with pytest.raises(ValueError, match="render_mode in"):
-        gym.make("sb3_elue/PointGoal-v0", render_mode="depth_array")
-
-
-@pytest.fixture
-def no_display(monkeypatch):
-    if not sys.platform.startswith("linux"):
-        pytest.skip("the display check is made on Linux only")
-    monkeypatch.delenv("DISPLAY", raising=False)
-    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-
-
-@pytest.mark.parametrize(
-    "env_id",
-    ["sb3_elue/PointGoal-v0", "sb3_elue/ML1-reach-v3", "sb3_elue/HalfCheetahVel-v0", "sb3_elue/Walker2dRandParams-v0"],
-)
-def test_human_render_without_display_says_what_to_do(no_display, env_id):
-    # Raised before anything is built: at once for Meta-World too.
-    with pytest.raises(NoDisplayError, match=r"rgb_array.*--no-render"):
-        gym.make(env_id, render_mode="human")
-
-
-def test_human_render_under_an_offscreen_mujoco_backend_says_what_to_do(monkeypatch):
-    monkeypatch.setenv("DISPLAY", ":0")
-    monkeypatch.setenv("MUJOCO_GL", "egl")  # MuJoCo's window would fail in gladLoadGL
-    with pytest.raises(NoDisplayError, match="MUJOCO_GL=egl renders offscreen only"):
-        gym.make("sb3_elue/HopperRandParams-v0", render_mode="human")
-
-
-def test_zoo_enjoy_without_no_render_fails_clearly_when_headless(no_display):
-    """rl_zoo3's enjoy passes render_mode="human" unless --no-render (create_test_env(should_render=True))."""
-    zoo_utils = pytest.importorskip("rl_zoo3.utils")
-    with pytest.raises(NoDisplayError, match="--no-render"):
-        zoo_utils.create_test_env("sb3_elue/PointGoal-v0", should_render=True, hyperparams={})
-
-
-def test_point_human_render_needs_pygame(monkeypatch):
-    if importlib.util.find_spec("pygame") is not None:
-        pytest.skip("pygame is installed: human rendering would open a window")
-    monkeypatch.setenv("DISPLAY", ":0")
-    with pytest.raises(gym.error.DependencyNotInstalled, match="pip install pygame"):
-        make_point_goal(render_mode="human")

@@ -89,7 +89,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         dimension; the default) or ``"sum"`` (the paper's eq.: log-likelihoods summed over the context and the state
         dimensions, which gives an over-confident belief where states are large, docs/algorithm.md)
     :param embedding_target: what the decoders reconstruct: ``"context"`` (the context's own transitions, the paper) or
-        ``"held_out"`` (as many other transitions of the same task, drawn afresh)
+        ``"held_out"`` (as many other transitions of the same task, drawn afresh and uniformly from its whole buffer,
+        also with ``context_source="trajectory"``)
     :param context_sizes: how many transitions the training contexts hold: ``"uniform"`` (the default: k uniform in
         [1, ``max_context``] per task and step, so that beliefs from few transitions, as at the start of a trial, are
         trained on) or ``"max"`` (the authors' code: always ``max_context`` for the embedding step and

@@ -18,7 +18,8 @@ from sb3_elue.baselines.oracle import TaskObservedEnv, make_oracle_vec_env
 from sb3_elue.envs import FactoryArgs, MetaTaskEnv, family_attribute, task_family
 from sb3_elue.envs.factory import SHARED_ARGUMENTS
 from sb3_elue.envs.registry import describe, families
-from sb3_elue.plots import TRAJECTORY_COLUMNS, plot_trajectories, read_csv, record_trajectories
+from sb3_elue.plots import plot_trajectories, read_csv
+from sb3_elue.trajectories import TRAJECTORY_COLUMNS, record_trajectories
 
 GOALS = [0.5, -0.3, 0.8]
 STEPS = 4

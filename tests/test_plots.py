@@ -10,7 +10,6 @@ from tiny import TINY
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.evaluation import MetaEvaluation
 from sb3_elue.plots import (
-    TRAJECTORY_COLUMNS,
     main,
     plot_adaptation,
     plot_evaluations,
@@ -20,8 +19,8 @@ from sb3_elue.plots import (
     plot_trajectories,
     read_csv,
     read_monitor,
-    record_trajectories,
 )
+from sb3_elue.trajectories import TRAJECTORY_COLUMNS, record_trajectories
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -236,7 +236,7 @@ def evaluate_meta(
     :param deterministic: deterministic actions
     :param belief: "online" (updated from observations) or "prior"
     :param step_callback: called with (task index, episode index, observation) after every reset and every step,
-        e.g. to record trajectories (``sb3_elue.plots.record_trajectories``)
+        e.g. to record trajectories (``sb3_elue.trajectories.record_trajectories``)
     :param seed: task ``i``'s trial starts with ``reset(seed=seed + i)``, so every method scored with the same seed
         sees the same start states (None: the env's own random stream)
     """

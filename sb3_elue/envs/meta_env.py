@@ -77,7 +77,7 @@ TRAJECTORY_POSITIONS = 9  # x, y, z of the agent, of the object and of the goal
 
 class TrajectoryFamily(Protocol):
     """
-    A family with a geometry to plot: ``sb3_elue.plots.record_trajectories`` writes one CSV row per observation.
+    A family with a geometry to plot: ``sb3_elue.trajectories.record_trajectories`` writes one CSV row per observation.
     Implemented where :class:`TaskVectorFamily` is.
     """
 

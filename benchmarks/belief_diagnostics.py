@@ -2,7 +2,7 @@
 
     python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
         [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory]
-        [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--json OUT]
+        [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--returns T] [--json OUT]
 
 The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
 loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or filled by running the model's own
@@ -15,6 +15,12 @@ a healthy range each (see docs/diagnostics.md) and optionally written as JSON.
 hours of an RL run: after the diagnostics of the model as saved, N embedding steps alone (no RL step) run on the
 buffer with ``--refit-kwargs`` in place of the model's own options (e.g. ``'{"context_source": "trajectory",
 "embedding_target": "held_out"}'``), and the diagnostics run again. Only the copy in memory changes, never the file.
+
+``--returns T`` asks whether the policy turns the belief into return: one seeded, deterministic episode on each of
+T train tasks with data, with four beliefs: the online one (built in the episode, as at meta-test), the prior, the
+belief of a uniform buffer context of ``max_context`` transitions of the task (the one the diagnostics score), and
+that of another task's context. Own context far above the other task's: the policy uses the belief; online far
+below own context: the in-trial belief is the weak link.
 """
 
 import argparse
@@ -27,7 +33,9 @@ import numpy as np
 import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.common.evaluation import TrialRunner, meta_test_trials, prior_observation
 from sb3_elue.common.train_logs import new_train_logs
+from sb3_elue.elue.adaptation import fixed_belief_policy
 from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
 from sb3_elue.elue.options import CONTEXT_SOURCES, check_context_arguments, check_embedding_arguments
 
@@ -72,6 +80,48 @@ def refit_embedding(model: ELUE, steps: int, options: dict[str, Any]) -> None:
     logs = new_train_logs()
     for _ in range(steps):
         model._embedding_step(logs)
+
+
+RETURN_BELIEFS = ("online", "prior", "own_context", "other_task_context")
+
+
+def context_beliefs(model: ELUE, task_ids: list[int]) -> th.Tensor:
+    """The belief of one uniform buffer context of ``max_context`` transitions per task [tasks, belief_dim]."""
+    assert model.embedding is not None
+    encoder, k = model.embedding.encoder, model.max_context
+    context = model.replay_buffer.sample_tasks(np.asarray(task_ids), k).transitions()
+    with th.no_grad():
+        feature_sum, count = encoder.context_sum(context, th.ones(len(task_ids), k, 1, device=context.device))
+        return encoder.belief(feature_sum, count)
+
+
+def policy_returns(model: ELUE, env: Any, n_tasks: int, seed: int) -> dict[str, list[float]]:
+    """One episode per belief of ``RETURN_BELIEFS`` on each of the first ``n_tasks`` train tasks with data."""
+    online = model.policy
+    with meta_test_trials(env, None, 1) as (gym_env, meta, n_split):
+        stored = set(model.replay_buffer.task_ids().tolist())
+        tasks = [t for t in range(n_split) if meta.task_ids[t] in stored][:n_tasks]
+        if len(tasks) < 2:
+            raise ValueError(f"--returns needs at least 2 train tasks with data in the buffer, got {len(tasks)}.")
+        beliefs = context_beliefs(model, [meta.task_ids[t] for t in tasks])
+        returns: dict[str, list[float]] = {name: [] for name in RETURN_BELIEFS}
+        try:
+            for i, task in enumerate(tasks):
+                for name in RETURN_BELIEFS:
+                    other = (i + 1) % len(tasks)
+                    fixed = {"own_context": beliefs[i], "other_task_context": beliefs[other]}.get(name)
+                    model.policy = online  # the copy is made of the meta-trained policy
+                    if fixed is not None:
+                        model.policy = fixed_belief_policy(model, fixed)
+                    observe = prior_observation if name == "prior" else None
+                    runner = TrialRunner(gym_env, model, True, observe)
+                    runner.start(task, seed=seed + task)
+                    while not runner.done:
+                        runner.step()
+                    returns[name].append(runner.episode_return)
+        finally:
+            model.policy = online
+    return returns
 
 
 def parameter_snapshot(model: ELUE) -> dict[str, th.Tensor]:
@@ -128,6 +178,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--refit-kwargs", type=json.loads, default={}, help=f"JSON dict of embedding options for the refit {REFIT_OPTIONS}"
     )
+    parser.add_argument(
+        "--returns", type=int, default=0, help="score the policy on this many train tasks with four beliefs (see above)"
+    )
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument("--json", default=None, help="also write the metrics and the settings to this JSON file")
     return parser.parse_args(argv)
@@ -158,6 +211,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     if args.refit_steps > 0:
         refit_embedding(model, args.refit_steps, args.refit_kwargs)
         refitted = diagnose()
+    returns = policy_returns(model, env, args.returns, args.seed) if args.returns > 0 else None
     n_evaluated = min(len(tasks), args.tasks)
     source = "loaded" if args.replay_buffer is not None else "collected"
     if args.replay_buffer is not None and steps > 0:
@@ -178,6 +232,10 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         options = args.refit_kwargs or "the model's own options"
         print(f"\nafter {args.refit_steps} embedding steps alone with {options}:")
         print(format_table(refitted))
+    if returns is not None:
+        print(f"\nepisode return on {len(returns['online'])} train tasks, mean over tasks, by the belief the policy acts on:")
+        for name, values in returns.items():
+            print(f"{name:<22} {np.mean(values):>10.2f}")
 
     if args.json is not None:
         report: dict[str, Any] = {
@@ -199,6 +257,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         }
         if refitted is not None:
             report.update(refit_steps=args.refit_steps, refit_kwargs=args.refit_kwargs, refitted=json_metrics(refitted))
+        if returns is not None:
+            report["returns"] = returns
         with open(args.json, "w") as file:
             json.dump(report, file, indent=1)
         print(f"wrote {args.json}")

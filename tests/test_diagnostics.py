@@ -188,6 +188,31 @@ def test_cli_refit_changes_the_belief_in_memory_only(tmp_path):
         cli.main([*args, "--refit-steps", "1", "--refit-kwargs", '{"context_source": "episodes"}'])
 
 
+def test_cli_returns_score_the_policy_with_four_beliefs(tmp_path):
+    cli = load_cli()
+    model = collected_model(200)
+    model.save(tmp_path / "model")
+    out = tmp_path / "report.json"
+    args = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--tasks", "4", "--contexts", "4", "--steps", "200"]
+    cli.main([*args, "--returns", "3", "--json", str(out)])
+    returns = json.loads(out.read_text())["returns"]
+    assert list(returns) == list(cli.RETURN_BELIEFS) and all(len(values) == 3 for values in returns.values())
+    assert all(math.isfinite(value) for values in returns.values() for value in values)
+
+
+def test_fixed_belief_policy_acts_on_the_belief_it_is_given(model):
+    from sb3_elue.elue.adaptation import fixed_belief_policy
+
+    obs = model.env.reset()
+    original = model.policy
+    actions = []
+    for sign in (1.0, -1.0):
+        policy = fixed_belief_policy(model, th.full((model.policy.belief_dim,), 3.0 * sign))
+        actions.append(policy.predict(obs, deterministic=True)[0])
+    assert model.policy is original, "the model keeps its own policy"
+    assert not np.allclose(*actions), "two beliefs, two actions"
+
+
 def test_cli_collection_changes_no_parameter():
     cli = load_cli()
     model = collected_model(40)

@@ -122,6 +122,18 @@ def _adapted_policy(model: "ELUE", mode: AdaptationMode, learning_rate: float) -
     return policy
 
 
+def fixed_belief_policy(model: "ELUE", belief: th.Tensor) -> AdaptedBeliefPolicy:
+    """
+    A copy of the model's policy that acts with ``belief`` [belief_dim] fixed, as after the Inference mode's initial
+    sampling: to score the policy with a belief from elsewhere than the trial (``benchmarks/belief_diagnostics.py
+    --returns``). The model is not changed.
+    """
+    policy = _adapted_policy(model, get_adaptation_mode("inference", ELUE_ADAPTATION_MODES), learning_rate=0.0)
+    policy.fix_belief(belief)
+    policy.set_training_mode(False)
+    return policy
+
+
 def fix_belief(
     model: "ELUE", mode: AdaptationMode, learning_rate: float, obs: Observation, state: tuple[np.ndarray, ...] | None
 ) -> None:

@@ -16,11 +16,11 @@ hours of an RL run: after the diagnostics of the model as saved, N embedding ste
 buffer with ``--refit-kwargs`` in place of the model's own options (e.g. ``'{"context_source": "trajectory",
 "embedding_target": "held_out"}'``), and the diagnostics run again. Only the copy in memory changes, never the file.
 
-``--returns T`` asks whether the policy turns the belief into return: one seeded, deterministic episode on each of
-T train tasks with data, with four beliefs: the online one (built in the episode, as at meta-test), the prior, the
+``--returns T`` asks whether the policy turns the belief into return: one seeded, deterministic episode on each of T
+train tasks with data, with four beliefs: the online one (built in the episode, as at meta-test), the prior, the
 belief of a uniform buffer context of ``max_context`` transitions of the task (the one the diagnostics score), and
-that of another task's context. Own context far above the other task's: the policy uses the belief; online far
-below own context: the in-trial belief is the weak link.
+that of another task's context, all with the model as saved (before any refit). Own context far above the other
+task's: the policy uses the belief; online far below own context: the in-trial belief is the weak link.
 """
 
 import argparse
@@ -107,9 +107,9 @@ def policy_returns(model: ELUE, env: Any, n_tasks: int, seed: int) -> dict[str, 
         returns: dict[str, list[float]] = {name: [] for name in RETURN_BELIEFS}
         try:
             for i, task in enumerate(tasks):
+                fixed_beliefs = {"own_context": beliefs[i], "other_task_context": beliefs[(i + 1) % len(tasks)]}
                 for name in RETURN_BELIEFS:
-                    other = (i + 1) % len(tasks)
-                    fixed = {"own_context": beliefs[i], "other_task_context": beliefs[other]}.get(name)
+                    fixed = fixed_beliefs.get(name)
                     model.policy = online  # the copy is made of the meta-trained policy
                     if fixed is not None:
                         model.policy = fixed_belief_policy(model, fixed)
@@ -207,11 +207,12 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     start = time.perf_counter()
     metrics = diagnose()
     elapsed_ms = 1000 * (time.perf_counter() - start)
+    # returns before any refit: the policy was trained on the saved encoder's beliefs
+    returns = policy_returns(model, env, args.returns, args.seed) if args.returns > 0 else None
     refitted = None
     if args.refit_steps > 0:
         refit_embedding(model, args.refit_steps, args.refit_kwargs)
         refitted = diagnose()
-    returns = policy_returns(model, env, args.returns, args.seed) if args.returns > 0 else None
     n_evaluated = min(len(tasks), args.tasks)
     source = "loaded" if args.replay_buffer is not None else "collected"
     if args.replay_buffer is not None and steps > 0:

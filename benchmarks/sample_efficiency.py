@@ -10,6 +10,14 @@ Oracle), on an eval env of its own. ``nobelupdate`` is the ``elue`` run evaluate
 one training run serves both. Writes ``results.json`` (every curve point), ``sample_efficiency.png`` (mean and std
 over seeds, first and third episode) and ``results.md`` (the table printed at the end) to ``--out``.
 
+Runs longer than a session: ``--checkpoints`` saves each run's model (and replay buffer) in ``--out/checkpoints``
+after every evaluation; ``--resume`` continues each run from its latest checkpoint there (a run without one starts
+afresh), also to a larger ``--steps`` than it was launched with:
+
+    python benchmarks/sample_efficiency.py --env sb3_elue/ML1-reach-v3 --algos elue noemb --steps 100000 \
+        --eval-every 25000 --eval-tasks 20 --checkpoints --out runs/ml1_100k
+    python benchmarks/sample_efficiency.py ... --steps 200000 --resume --out runs/ml1_100k  # later: on to 200k
+
 Hyperparameters: on PointGoal the ``*_POINT_GOAL_HYPERPARAMS`` dicts (ELUE's are ``sb3_elue.demo``'s); on other
 envs ELUE, NoEmb and ELUE-SACent use the env's entry of ``zoo_configs/elue.yml`` (its ``default`` when the id is not
 listed), PEARL ``zoo_configs/pearl.yml`` (PEARL's defaults when absent), RL2 and the Oracle their
@@ -32,6 +40,7 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.baselines import (
@@ -214,10 +223,27 @@ class RunSpec:
     config: str = "zoo"
     overrides: dict[str, Any] | None = None
     out: str | None = None  # folder of the per-run JSON, rewritten after every evaluation
+    checkpoints: bool = False  # save the model (and replay buffer) in out/checkpoints after every evaluation
+    resume: bool = False  # continue from the latest checkpoint in out/checkpoints, if there is one
 
     @property
     def partial_path(self) -> str | None:
         return None if self.out is None else os.path.join(self.out, "runs", f"{self.run}_seed{self.seed}.json")
+
+    def checkpoint_paths(self, steps: int) -> tuple[Path, Path]:
+        """The model zip and replay-buffer pickle of this run at milestone ``steps``."""
+        if self.out is None:
+            raise ValueError("checkpoints need an --out folder")
+        stem = Path(self.out, "checkpoints", f"{self.run}_seed{self.seed}_{steps}_steps")
+        return stem.with_suffix(".zip"), Path(f"{stem}_replay_buffer.pkl")
+
+    def saved_milestones(self) -> list[int]:
+        """Milestones with a complete checkpoint (the model zip; its buffer too where the algorithm has one)."""
+        if self.out is None:
+            return []
+        prefix = f"{self.run}_seed{self.seed}_"
+        found = Path(self.out, "checkpoints").glob(f"{prefix}*_steps.zip")
+        return sorted(int(path.name[len(prefix) : -len("_steps.zip")]) for path in found)
 
 
 class CurveCallback(BaseCallback):
@@ -241,7 +267,41 @@ class CurveCallback(BaseCallback):
         self.eval_tasks = spec.eval_tasks
         self.curves: dict[str, list[dict[str, Any]]] = {name: [] for name in spec.algos}
         self.eval_seconds = 0.0
+        self.earlier_train_seconds = 0.0  # of the segments before a resume
+        self._segment_start = time.perf_counter()
+        self._segment_eval_start = 0.0
         self._next = spec.eval_every
+
+    @property
+    def train_seconds(self) -> float:
+        """Seconds spent training (evaluations excluded), over every segment of a resumed run."""
+        segment = time.perf_counter() - self._segment_start - (self.eval_seconds - self._segment_eval_start)
+        return self.earlier_train_seconds + segment
+
+    def start_segment(self) -> None:
+        self._segment_start, self._segment_eval_start = time.perf_counter(), self.eval_seconds
+
+    def restore(self, milestone: int) -> None:
+        """The curves and times of the run's JSON, up to ``milestone`` (its latest checkpoint), to go on from there."""
+        path = self.spec.partial_path
+        if path is None or not os.path.exists(path):
+            raise FileNotFoundError(f"{path}: a checkpoint without its run's JSON; delete the checkpoint to start afresh.")
+        saved = json.loads(Path(path).read_text())
+        for key in ("env_id", "config", "overrides", "eval_every", "eval_tasks"):
+            if saved["spec"][key] != getattr(self.spec, key):
+                raise ValueError(
+                    f"{path} was run with {key}={saved['spec'][key]!r}, this benchmark has {getattr(self.spec, key)!r}: "
+                    "resume a run with the arguments it was launched with (only --steps may grow)."
+                )
+        self.curves = {
+            name: [point for point in saved["curves"].get(name, []) if point["steps"] <= milestone]
+            for name in self.spec.algos
+        }
+        if any(not curve or curve[-1]["steps"] != milestone for curve in self.curves.values()):
+            raise ValueError(f"{path} has no evaluation of every algorithm at the checkpoint's {milestone} steps.")
+        self.eval_seconds = saved.get("eval_seconds", 0.0)
+        self.earlier_train_seconds = saved.get("train_seconds", 0.0)
+        self._next = milestone + self.eval_every
 
     def record(self, model: Any, steps: int) -> None:
         """Evaluate ``model`` now and store the point under ``steps`` (the milestone, the same for every seed)."""
@@ -250,6 +310,8 @@ class CurveCallback(BaseCallback):
             evaluation = ALGOS[name].evaluate(model, env, self.eval_tasks)
             self.curves[name].append({"steps": steps, "num_timesteps": model.num_timesteps, **evaluation.as_dict()})
         self.eval_seconds += time.perf_counter() - start
+        if self.spec.checkpoints and steps > 0:
+            save_checkpoint(model, self.spec, steps)
         self._write()
 
     def _write(self) -> None:
@@ -257,8 +319,10 @@ class CurveCallback(BaseCallback):
         if path is None:
             return
         os.makedirs(os.path.dirname(path), exist_ok=True)
+        run = {"spec": asdict(self.spec), "curves": self.curves}
+        run.update(train_seconds=self.train_seconds, eval_seconds=self.eval_seconds)
         with open(path, "w") as file:
-            json.dump({"spec": asdict(self.spec), "curves": self.curves}, file)
+            json.dump(run, file)
 
     def _on_step(self) -> bool:
         while self.num_timesteps >= self._next and self._next <= self.steps:
@@ -267,24 +331,56 @@ class CurveCallback(BaseCallback):
         return self.num_timesteps < self.steps
 
 
+def save_checkpoint(model: BaseAlgorithm, spec: RunSpec, steps: int) -> None:
+    """
+    The model (and its replay buffer) at milestone ``steps``, then the run's older checkpoints deleted: a crash
+    mid-save leaves the previous complete one. SB3's SAC calls callbacks before storing the step's transition, so its
+    buffer holds one transition fewer than ``num_timesteps`` (ELUE and PEARL store first).
+    """
+    model_path, buffer_path = spec.checkpoint_paths(steps)
+    model_path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(model, OffPolicyAlgorithm):
+        model.save_replay_buffer(buffer_path)
+    model.save(model_path)  # last: a milestone counts as saved once its zip exists
+    for older in spec.saved_milestones():
+        if older < steps:
+            for path in spec.checkpoint_paths(older):
+                path.unlink(missing_ok=True)
+
+
+def load_checkpoint(model: BaseAlgorithm, spec: RunSpec, steps: int) -> BaseAlgorithm:
+    """The run's model at milestone ``steps``, on the freshly built ``model``'s env, with its replay buffer."""
+    model_path, buffer_path = spec.checkpoint_paths(steps)
+    loaded = type(model).load(model_path, env=model.get_env())
+    if isinstance(loaded, OffPolicyAlgorithm):
+        loaded.load_replay_buffer(buffer_path)
+    return loaded
+
+
 def run_training(spec: RunSpec) -> dict:
     """One training run (in a worker process) with its curve per algorithm evaluated on it."""
     th.set_num_threads(1)
     model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, **(spec.overrides or {}))
     callback = CurveCallback(spec, spec.seed + TEST_SEED_OFFSET)
-    callback.record(model, 0)
-    start, eval_before = time.perf_counter(), callback.eval_seconds
-    model.learn(spec.steps, callback=callback)
-    train_seconds = time.perf_counter() - start - (callback.eval_seconds - eval_before)  # evaluations excluded
+    milestones = spec.saved_milestones() if spec.resume else []
+    if milestones:
+        model = load_checkpoint(model, spec, milestones[-1])
+        callback.restore(milestones[-1])
+    else:
+        callback.record(model, 0)
+    callback.start_segment()
+    if model.num_timesteps < spec.steps:
+        model.learn(spec.steps - model.num_timesteps, callback=callback, reset_num_timesteps=not milestones)
     if callback.curves[spec.algos[0]][-1]["steps"] < spec.steps:
         callback.record(model, spec.steps)
+    train_seconds = callback.train_seconds
     return {
         name: {
             "seed": spec.seed,
             "run": spec.run,
             "train_seconds": train_seconds,
             "eval_seconds": callback.eval_seconds,
-            "curve": curve,
+            "curve": [point for point in curve if point["steps"] <= spec.steps],
         }
         for name, curve in callback.curves.items()
     }
@@ -398,6 +494,14 @@ def main(argv: list[str] | None = None) -> dict:
         help="train nothing: write the outputs from DIR/runs/*.json (e.g. of a benchmark cut short) into DIR",
     )
     parser.add_argument("--seed-offset", type=int, default=0, help="seeds are offset..offset+S-1")
+    parser.add_argument(
+        "--checkpoints", action="store_true", help="save each run's model and replay buffer after every evaluation"
+    )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue each run from its latest checkpoint in --out/checkpoints (implies --checkpoints)",
+    )
     args = parser.parse_args(argv)
     if args.summarise is not None:
         return summarise(args.summarise)
@@ -414,7 +518,20 @@ def main(argv: list[str] | None = None) -> dict:
             parser.error(f"--override {item!r}: {run!r} is not one of this benchmark's training runs {sorted(runs)}")
         overrides[run].update(json.loads(value))
     specs = [
-        RunSpec(args.env, run, algos, seed, args.steps, eval_every, args.eval_tasks, args.config, overrides[run], args.out)
+        RunSpec(
+            args.env,
+            run,
+            algos,
+            seed,
+            args.steps,
+            eval_every,
+            args.eval_tasks,
+            args.config,
+            overrides[run],
+            args.out,
+            checkpoints=args.checkpoints or args.resume,
+            resume=args.resume,
+        )
         for run, algos in runs.items()
         for seed in seeds
     ]

@@ -233,3 +233,32 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
     for name in algos:
         assert summary["algos"][name]["runs"][0]["curve"] == results["algos"][name]["runs"][0]["curve"]
     assert summary["random"] == results["random"]
+
+
+def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):
+    """--checkpoints keeps the latest model and buffer; --resume goes on from it to a larger --steps, curves kept."""
+    benchmark = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--env", ENV_ID, "--algos", "elue"]
+    benchmark += ["--seeds", "1", "--jobs", "1", "--eval-every", "100", "--eval-tasks", "1", "--out", str(tmp_path)]
+    override = ["--override", 'elue={"learning_starts": 50}']
+
+    def run(*extra: str) -> subprocess.CompletedProcess:
+        return subprocess.run([*benchmark, *extra], capture_output=True, text=True, timeout=300, check=False)
+
+    first = run("--steps", "200", "--checkpoints", *override)
+    assert first.returncode == 0, first.stderr[-3000:]
+    before = json.loads((tmp_path / "results.json").read_text())["algos"]["elue"]["runs"][0]["curve"]
+    names = sorted(path.name for path in (tmp_path / "checkpoints").iterdir())
+    assert names == ["elue_seed0_200_steps.zip", "elue_seed0_200_steps_replay_buffer.pkl"]  # only the latest kept
+
+    refused = run("--steps", "300", "--resume", "--override", 'elue={"learning_starts": 60}')
+    assert refused.returncode != 0 and "resume a run with the arguments it was launched with" in refused.stderr
+
+    resumed = run("--steps", "300", "--resume", *override)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    after = json.loads((tmp_path / "results.json").read_text())["algos"]["elue"]["runs"][0]["curve"]
+    assert after[:3] == before and [point["num_timesteps"] for point in after] == [0, 100, 200, 300]
+    assert after[3]["mean"] != before[2]["mean"]  # it trained on from the checkpoint
+    names = sorted(path.name for path in (tmp_path / "checkpoints").iterdir())
+    assert names == ["elue_seed0_300_steps.zip", "elue_seed0_300_steps_replay_buffer.pkl"]
+    model = sb3_elue.ELUE.load(tmp_path / "checkpoints" / "elue_seed0_300_steps.zip")
+    assert model.num_timesteps == 300

@@ -294,8 +294,7 @@ class CurveCallback(BaseCallback):
                     "resume a run with the arguments it was launched with (only --steps may grow)."
                 )
         self.curves = {
-            name: [point for point in saved["curves"].get(name, []) if point["steps"] <= milestone]
-            for name in self.spec.algos
+            name: [point for point in saved["curves"].get(name, []) if point["steps"] <= milestone] for name in self.spec.algos
         }
         if any(not curve or curve[-1]["steps"] != milestone for curve in self.curves.values()):
             raise ValueError(f"{path} has no evaluation of every algorithm at the checkpoint's {milestone} steps.")

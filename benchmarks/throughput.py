@@ -6,7 +6,12 @@
 
 ELUE's figure includes its embedding step at the default frequency (one per ``embedding_train_freq`` RL steps).
 Both learn on ML1-reach-v3 data (obs 39, action 4): SAC on the state alone, ELUE on the meta env. With
-``--autocast bf16`` a third model, ELUE(autocast="bf16") with the same weights and data, is timed beside the two.
+``--autocast bf16`` a third model, ELUE(autocast="bf16") with the same weights and data, is timed beside the two;
+with ``--compile`` ELUE(compile_update=True) too (and under ``--autocast`` both precisions compiled), its compiling
+done in the untimed warm-up.
+
+    python benchmarks/throughput.py --compile --threads 1 --clock cpu
+    python benchmarks/throughput.py --batch-sizes 5120 --meta-batch-sizes 20 --steps 10 --autocast bf16 --compile
 """
 
 import argparse
@@ -27,6 +32,8 @@ from sb3_elue import ELUE, make_meta_vec_env
 CLOCKS = {"wall": time.perf_counter, "cpu": time.process_time}
 ENV_ID = "sb3_elue/ML1-reach-v3"  # its factory takes the paper's 20 train tasks
 NET_ARCH = [256, 256]
+# the ELUE variants timed beside fp32 eager ELUE, with their labels
+VARIANTS = {"elue_autocast": "ELUE bf16", "elue_compiled": "ELUE compiled", "elue_autocast_compiled": "ELUE bf16 compiled"}
 
 
 def state_only_env() -> gym.Env:
@@ -110,6 +117,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed repetitions per algorithm (median reported)")
     parser.add_argument("--collect", type=int, default=6000, help="random environment steps collected first (about 20 trials)")
     parser.add_argument("--autocast", choices=["bf16"], default=None, help="also time ELUE(autocast=...)")
+    parser.add_argument("--compile", action="store_true", help="also time ELUE(compile_update=True)")
     parser.add_argument(
         "--elue-kwargs", type=json.loads, default=None, help='JSON dict of ELUE arguments, e.g. \'{"ent_coef": "auto"}\''
     )
@@ -130,11 +138,12 @@ def main() -> None:
             f"SAC {row['sac_updates_per_s']:.1f} upd/s, ELUE {row['elue_updates_per_s']:.1f} upd/s, "
             f"ratio ELUE/SAC {row['ratio']:.2f}"
         )
-        if args.autocast:
-            line += (
-                f"; ELUE {args.autocast} {row['elue_autocast_updates_per_s']:.1f} upd/s, "
-                f"{row['autocast_speedup']:.2f}x fp32 ELUE, ratio to SAC {row['autocast_ratio']:.2f}"
-            )
+        for variant in VARIANTS:
+            if f"{variant}_updates_per_s" in row:
+                line += (
+                    f"; {VARIANTS[variant]} {row[f'{variant}_updates_per_s']:.1f} upd/s, "
+                    f"{row[f'{variant}_speedup']:.2f}x ELUE, ratio to SAC {row[f'{variant}_ratio']:.2f}"
+                )
         print(line, flush=True)
     if args.json:
         with open(args.json, "w") as f:
@@ -145,10 +154,18 @@ def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: in
     """Median updates per second of SAC, ELUE (and ELUE under autocast) at one batch size, interleaved."""
     sac, elue = collected_models(batch_size, args.collect, args.device, meta_batch_size, args.elue_kwargs)
     models = {"sac": sac, "elue": elue}
-    if args.autocast:
-        # the same seed and data, so the same weights: only the precision differs
-        autocast_options = {**(args.elue_kwargs or {}), "autocast": args.autocast}
-        models["elue_autocast"] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, autocast_options)
+    variants = {
+        "elue_autocast": {"autocast": args.autocast} if args.autocast else None,
+        "elue_compiled": {"compile_update": True} if args.compile else None,
+        "elue_autocast_compiled": {"autocast": args.autocast, "compile_update": True}
+        if args.autocast and args.compile
+        else None,
+    }
+    for name, options in variants.items():
+        if options is not None:
+            # the same seed and data, so the same weights: only the precision or the compiling differs
+            options = {**(args.elue_kwargs or {}), **options}
+            models[name] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, options)
     # Interleave the models so that load on the machine hits them alike.
     rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(args.repeats):
@@ -165,10 +182,11 @@ def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: in
         **{f"{name}_updates_per_s": float(np.median(values)) for name, values in rates.items()},
     }
     row["ratio"] = row["elue_updates_per_s"] / row["sac_updates_per_s"]
-    if args.autocast:
-        row["autocast"] = args.autocast
-        row["autocast_speedup"] = row["elue_autocast_updates_per_s"] / row["elue_updates_per_s"]
-        row["autocast_ratio"] = row["elue_autocast_updates_per_s"] / row["sac_updates_per_s"]
+    row["autocast"] = args.autocast
+    for variant in VARIANTS:
+        if variant in models:
+            row[f"{variant}_speedup"] = row[f"{variant}_updates_per_s"] / row["elue_updates_per_s"]  # over fp32 eager
+            row[f"{variant}_ratio"] = row[f"{variant}_updates_per_s"] / row["sac_updates_per_s"]
     return row
 
 

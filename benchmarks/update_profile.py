@@ -11,8 +11,8 @@ and the backward pass with the Adam step and the Polyak average): the embedding 
 at its default frequency: its own backward and Adam step included), the RL step, the context beliefs of the RL
 step, the network update, its forward and its backward + Adam + Polyak. Then the floating-point work of one update
 of each (torch's FlopCounterMode), which bounds the update-speed ratio when the matmuls dominate. ``--compile``
-wraps ``ELUE._update_losses`` (the whole forward, its backward compiled with it by AOTAutograd) in ``torch.compile``
-and reports the compile time and its ms per update.
+sets ``ELUE(compile_update=True)`` (the RL losses and the embedding loss under ``torch.compile``, their backward
+compiled with them by AOTAutograd) and reports the compile time and its ms per update.
 """
 
 import argparse
@@ -65,8 +65,8 @@ def op_table(model, batch_size: int, steps: int, rows: int) -> str:
 
 
 def compiled_ms_per_update(model, batch_size: int, steps: int, clock: Callable[[], float]) -> tuple[float, float]:
-    """Seconds (wall clock) to compile ELUE's losses with their backward, then CPU ms per update compiled."""
-    model._update_losses = th.compile(model._update_losses)
+    """Seconds (wall clock) to compile ELUE's losses with their backward (``compile_update``), then ms per update."""
+    model.compile_update = True
     start = time.perf_counter()
     model.train(gradient_steps=2, batch_size=batch_size)  # the first call compiles
     compile_s = time.perf_counter() - start
@@ -84,7 +84,7 @@ def main() -> None:
     parser.add_argument("--collect", type=int, default=6000)
     parser.add_argument("--autocast", choices=["bf16"], default=None, help="ELUE(autocast=...) (SAC stays fp32)")
     parser.add_argument("--ops", type=int, default=0, help="also print the profiler's table of this many ops")
-    parser.add_argument("--compile", action="store_true", help="also time the losses under torch.compile")
+    parser.add_argument("--compile", action="store_true", help="also time ELUE with compile_update=True")
     add_timing_arguments(parser)
     args = parser.parse_args()
     clock = apply_timing_arguments(parser, args)

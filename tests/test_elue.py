@@ -1,6 +1,8 @@
 """ELUE's own behaviour beyond the SB3 contract (tests/test_contract.py): the online belief, the ablations and its
 arguments."""
 
+from collections import defaultdict
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -149,6 +151,40 @@ def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_sou
     else:
         assert calls[used] > 0 and sum(calls.values()) == calls[used]
     assert buffer._trial_starts[: buffer._n_slots].any(), "the env's new_task flags are stored"
+
+
+def test_the_embedding_step_can_draw_its_contexts_from_another_source(tiny_elue):
+    """embedding_context_source="trajectory": the embedding step reads trial prefixes, the RL step's beliefs buffer draws."""
+    model = tiny_elue(embedding_context_source="trajectory", embedding_target="held_out")
+    buffer, phase = model.replay_buffer, {"now": "rl"}
+    calls: dict[tuple[str, str], int] = defaultdict(int)
+
+    def counted(name):
+        method = getattr(buffer, name)
+
+        def spy(*args, **kwargs):
+            calls[phase["now"], name] += 1
+            return method(*args, **kwargs)
+
+        return spy
+
+    for name in ("sample_task_prefixes", "sample_trial_prefixes"):
+        setattr(buffer, name, counted(name))
+    embedding_step = model._embedding_step
+
+    def embedding_phase(logs):
+        phase["now"] = "embedding"
+        embedding_step(logs)
+        phase["now"] = "rl"
+
+    model._embedding_step = embedding_phase  # type: ignore[method-assign]
+    model.learn(TINY["learning_starts"] + 20)
+    steps = model._n_embedding_updates
+    # one trial-prefix context and one uniform draw of held-out targets per embedding step
+    assert calls["embedding", "sample_trial_prefixes"] == calls["embedding", "sample_task_prefixes"] == steps > 0
+    assert calls["rl", "sample_trial_prefixes"] == 0 and calls["rl", "sample_task_prefixes"] > 0
+    with pytest.raises(ValueError, match="context_source must be one of"):
+        tiny_elue(embedding_context_source="trial")
 
 
 @pytest.mark.parametrize("initial_actions", ["uniform", "prior_policy"])

@@ -5,6 +5,7 @@ collection, the SAC-v1 update step of pi, Q and V, and meta-test adaptation (``a
 
 import contextlib
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -55,6 +56,11 @@ def check_initial_actions(initial_actions: str) -> None:
 
 # The names of the mixed-precision modes (``autocast``) and the dtype each runs the matmuls in
 AUTOCAST_DTYPES = {"bf16": th.bfloat16}
+
+
+# torch.compile's backend for compile_update: inductor fuses the elementwise work (the tests also run "aot_eager",
+# the same graphs and backward without inductor's minute of code generation)
+COMPILE_BACKEND = "inductor"
 
 
 def check_autocast(autocast: str | None) -> None:
@@ -133,6 +139,8 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
     autocast: str | None = None
     # what acts during the first learning_starts steps: one of INITIAL_ACTIONS (set by the algorithms that offer it)
     initial_actions: str = "uniform"
+    # torch.compile the updates' loss functions (set by the algorithms that offer it)
+    compile_update: bool = False
 
     def __init__(
         self,
@@ -235,7 +243,7 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_policy_state", "actor", "critic"]
+        return [*super()._excluded_save_params(), "_policy_state", "actor", "critic", "_compiled_functions"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "actor.optimizer", "critic.optimizer"], []
@@ -364,6 +372,22 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
         if self.autocast is None:
             return contextlib.nullcontext()
         return th.autocast(self.device.type, dtype=AUTOCAST_DTYPES[self.autocast])
+
+    def _compiled(self, name: str, function: Callable, dynamic: bool | None = None) -> Callable:
+        """
+        ``function`` under ``torch.compile`` (its backward compiled with it) when ``compile_update`` is set, else
+        itself. Compiled once per ``name`` and kept (not saved: a loaded model compiles afresh on its first update).
+
+        :param dynamic: ``torch.compile``'s: True for inputs whose shapes change at every call (the embedding step's
+            context rows); None compiles for the shapes seen and once more, with symbolic shapes, at a new one
+            (adaptation's batches)
+        """
+        if not self.compile_update:
+            return function
+        compiled = self.__dict__.setdefault("_compiled_functions", {})
+        if name not in compiled:
+            compiled[name] = th.compile(function, dynamic=dynamic, backend=COMPILE_BACKEND)
+        return compiled[name]
 
     def _optimize(self, modules: list[nn.Module], loss: th.Tensor) -> None:
         """

@@ -25,7 +25,13 @@ from sb3_elue.elue.embedding import (
     EmbeddingTarget,
     embedding_loss_of_rows,
 )
-from sb3_elue.elue.options import ContextSizes, ContextSource, check_context_arguments, check_embedding_arguments
+from sb3_elue.elue.options import (
+    ContextSizes,
+    ContextSource,
+    check_context_arguments,
+    check_context_source,
+    check_embedding_arguments,
+)
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 
 # Under autocast, the beliefs' context rows are padded to a multiple of this (ELUE._context_rows)
@@ -99,6 +105,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         authors' code: transitions drawn uniformly from the task's replay ring) or ``"trajectory"`` (the first k
         transitions of one stored trial of the task: what the online belief is built from at step k of a trial,
         so that pi, Q and V train on the beliefs they meet at meta-test)
+    :param embedding_context_source: where the embedding step's contexts come from, if not from
+        ``context_source`` (None, the default): e.g. ``"trajectory"`` with ``embedding_target="held_out"`` trains the
+        encoder to read trial prefixes, the online belief's contexts, while pi, Q and V keep learning on the beliefs
+        of buffer draws
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -123,6 +133,11 @@ class ELUE(MetaOffPolicyAlgorithm):
         sigma is small) and so does ``predict``. It pays at large batches on CPUs with AMX or AVX512-BF16 (about 2x
         at batch 5120 on one core, docs/benchmarks.md) and on recent GPUs; at small batches the actor's gradient
         through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
+    :param compile_update: run the RL update's losses and the embedding loss (forward and backward) under
+        ``torch.compile``: the same update to float rounding, with the elementwise work between the matmuls fused
+        (docs/benchmarks.md: about 1.1x at batch 256 in fp32 on CPU, with bf16 about 1.9x over eager bf16 at batch
+        5120). The first updates compile (seconds to a minute, once per process; a new batch shape compiles once
+        more); off by default
     :param stats_window_size: window of the rollout logging
     :param tensorboard_log: tensorboard log folder
     :param policy_kwargs: keyword arguments of the policy (``net_arch``, ``activation_fn``, ``latent_dim``,
@@ -168,6 +183,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_target: EmbeddingTarget = "context",
         context_sizes: ContextSizes = "uniform",
         context_source: ContextSource = "buffer",
+        embedding_context_source: ContextSource | None = None,
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
@@ -177,6 +193,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         max_grad_norm: float | None = None,
         diagnostics_interval: int | None = 1000,
         autocast: str | None = None,
+        compile_update: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -187,7 +204,11 @@ class ELUE(MetaOffPolicyAlgorithm):
     ):
         check_embedding_arguments(max_context, embedding_reduction, embedding_target, embedding_train_freq)
         check_context_arguments(context_sizes, context_source)
+        if embedding_context_source is not None:
+            check_context_source(embedding_context_source)
         check_autocast(autocast)
+        if not isinstance(compile_update, bool):
+            raise TypeError(f"compile_update must be True or False, got {compile_update!r}.")
         check_initial_actions(initial_actions)
         super().__init__(
             policy=policy,
@@ -223,6 +244,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.embedding_target = embedding_target
         self.context_sizes = context_sizes
         self.context_source = context_source
+        self.embedding_context_source = embedding_context_source
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
@@ -233,6 +255,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
         self.autocast = autocast
+        self.compile_update = compile_update
         self.initial_actions = initial_actions
         self._n_embedding_updates = 0
         if _init_setup_model:
@@ -335,12 +358,20 @@ class ELUE(MetaOffPolicyAlgorithm):
         return optimizers
 
     def _context_rows(
-        self, tasks: np.ndarray, width: int, low: int, high: int, draws: int = 1, pad: bool = False
+        self,
+        tasks: np.ndarray,
+        width: int,
+        low: int,
+        high: int,
+        draws: int = 1,
+        pad: bool = False,
+        source: ContextSource | None = None,
     ) -> tuple[list[th.Tensor], th.Tensor, th.Tensor, int | None]:
         """
         Contexts of k_i transitions from each task's own buffer, k_i uniform in [low, high] per task, as flat rows:
         the first k_i of ``width`` transitions sampled per task (numpy's stream as ``sample_tasks``; no row beyond
-        a context is gathered or encoded), uniform draws or the start of a stored trial (``context_source``).
+        a context is gathered or encoded), uniform draws or the start of a stored trial (``source``, by default
+        ``context_source``).
 
         :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second,
             always drawn uniformly)
@@ -353,7 +384,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         sizes = th.randint(low, high + 1, (len(tasks),), device=self.device)
         lengths = sizes.cpu().numpy()
         task_of_row = np.repeat(np.arange(len(tasks)), lengths)
-        if self.context_source == "trajectory":
+        if (source or self.context_source) == "trajectory":
             sample = self.replay_buffer.sample_trial_prefixes
         else:
             sample = self.replay_buffer.sample_task_prefixes
@@ -381,10 +412,14 @@ class ELUE(MetaOffPolicyAlgorithm):
             tasks = np.random.choice(tasks, size=self.embedding_batch_size)
         draws = 2 if self.embedding_target == "held_out" else 1
         smallest = self.max_context if self.context_sizes == "max" else 1
-        rows, task_of_row, count, _ = self._context_rows(tasks, self.max_context, smallest, self.max_context, draws)
+        source = self.embedding_context_source
+        rows, task_of_row, count, _ = self._context_rows(
+            tasks, self.max_context, smallest, self.max_context, draws, source=source
+        )
         targets = rows[1] if draws == 2 else None
-        result = embedding_loss_of_rows(
-            self.embedding, rows[0], task_of_row, count, self.kl_weight, self.embedding_reduction, targets
+        noise = th.randn(len(tasks), self.embedding.encoder.latent_dim, device=self.device)  # z's, outside the compile
+        result = self._compiled("embedding_loss", embedding_loss_of_rows, dynamic=True)(
+            self.embedding, rows[0], task_of_row, count, self.kl_weight, self.embedding_reduction, targets, noise
         )
         self._optimize([self.embedding], result.loss)
         self._n_embedding_updates += 1
@@ -431,7 +466,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         """
         noise = self._update_noise(batch.rewards.shape[0])
         with self._autocast():
-            loss, logged = self._update_losses(batch, beliefs, noise)
+            loss, logged = self._compiled("update_losses", self._update_losses)(batch, beliefs, noise)
         # The actor's and the critic's losses share no parameters, so one backward gives each its own gradients.
         self._apply_update([self.critic, self.actor], loss, logs, **logged)
 

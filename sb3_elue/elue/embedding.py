@@ -127,6 +127,7 @@ def embedding_loss_of_rows(
     kl_weight: float,
     reduction: EmbeddingReduction = "sum",
     targets: th.Tensor | None = None,
+    noise: th.Tensor | None = None,
 ) -> EmbeddingLoss:
     """
     :func:`embedding_loss` on contexts given as flat rows (what meta-training samples: no padding to k_max).
@@ -135,12 +136,14 @@ def embedding_loss_of_rows(
     :param task_of_row: the task of each row [rows]
     :param count: k_i, transitions in task i's context [tasks, 1] (each >= 1)
     :param targets: the transitions decoded, one per context row [rows, transition_dim] (default: ``context``)
+    :param noise: the standard normal noise of z [tasks, latent] (default: drawn here); drawn by the caller under
+        ``torch.compile``, whose random numbers are not eager torch's
     """
     if reduction not in EMBEDDING_REDUCTIONS:
         raise ValueError(f"reduction must be one of {EMBEDDING_REDUCTIONS}, got {reduction!r}.")
     n_tasks = count.shape[0]
     mu, sigma = model.encoder.posterior(model.encoder.feature_sums(context, task_of_row, n_tasks), count)
-    z = mu + sigma * th.randn_like(mu)
+    z = mu + sigma * (th.randn_like(mu) if noise is None else noise)
     log_p_r, log_p_s = model.log_likelihood(context if targets is None else targets, z[task_of_row])
     kl_per_task = kl_to_standard_normal(mu, sigma)
     if reduction == "sum":

@@ -135,7 +135,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
     :param compile_update: run the RL update's losses and the embedding loss (forward and backward) under
         ``torch.compile``: the same update to float rounding, with the elementwise work between the matmuls fused.
-        On this project's CPU 1.03-1.04x the updates per second at batch 256 and no gain at 4096-5120
+        On this project's CPU 1.03-1.15x the updates per second at batch 256 and no gain at 4096-5120
         (docs/benchmarks.md); meant for GPUs, where kernel launches dominate small updates (not measured). The first
         updates compile (up to a minute or two, once per process; a new batch shape compiles once more); off by default
     :param stats_window_size: window of the rollout logging

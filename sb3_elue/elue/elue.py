@@ -130,8 +130,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         Q, V, the target V and of the encoder on the beliefs' contexts in bfloat16 under ``torch.autocast``, with fp32
         weights, Adam states and losses, and fp32 between the matmuls (the tanh-Gaussians of w and of the actions,
         the belief sums). The embedding step stays fp32 (its decoders' gradients drown in bf16's rounding once their
-        sigma is small) and so does ``predict``. It pays at large batches on CPUs with AMX or AVX512-BF16 (about 2x
-        at batch 5120 on one core, docs/benchmarks.md) and on recent GPUs; at small batches the actor's gradient
+        sigma is small) and so does ``predict``. It pays at large batches on CPUs with AMX or AVX512-BF16 (1.6-2.1x
+        at batch 4096-5120 on one core, docs/benchmarks.md) and on recent GPUs; at small batches the actor's gradient
         through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
     :param compile_update: run the RL update's losses and the embedding loss (forward and backward) under
         ``torch.compile``: the same update to float rounding, with the elementwise work between the matmuls fused.

@@ -151,21 +151,21 @@ def main() -> None:
 
 
 def measure(args: argparse.Namespace, clock: Callable[[], float], batch_size: int, meta_batch_size: int) -> dict:
-    """Median updates per second of SAC, ELUE (and ELUE under autocast) at one batch size, interleaved."""
+    """Median updates per second of SAC, ELUE and the asked-for ELUE ``VARIANTS`` at one batch size, interleaved."""
     sac, elue = collected_models(batch_size, args.collect, args.device, meta_batch_size, args.elue_kwargs)
     models = {"sac": sac, "elue": elue}
-    variants = {
-        "elue_autocast": {"autocast": args.autocast} if args.autocast else None,
-        "elue_compiled": {"compile_update": True} if args.compile else None,
-        "elue_autocast_compiled": {"autocast": args.autocast, "compile_update": True}
-        if args.autocast and args.compile
-        else None,
-    }
+    variants: dict[str, dict] = {}
+    if args.autocast:
+        variants["elue_autocast"] = {"autocast": args.autocast}
+    if args.compile:
+        variants["elue_compiled"] = {"compile_update": True}
+    if args.autocast and args.compile:
+        variants["elue_autocast_compiled"] = {"autocast": args.autocast, "compile_update": True}
     for name, options in variants.items():
-        if options is not None:
-            # the same seed and data, so the same weights: only the precision or the compiling differs
-            options = {**(args.elue_kwargs or {}), **options}
-            models[name] = collected_elue(batch_size, args.collect, args.device, meta_batch_size, options)
+        # the same seed and data, so the same weights: only the precision or the compiling differs
+        models[name] = collected_elue(
+            batch_size, args.collect, args.device, meta_batch_size, {**(args.elue_kwargs or {}), **options}
+        )
     # Interleave the models so that load on the machine hits them alike.
     rates: dict[str, list[float]] = {name: [] for name in models}
     for _ in range(args.repeats):

@@ -27,7 +27,7 @@ from sb3_elue.elue.embedding import (
 )
 from sb3_elue.elue.options import (
     ContextSizes,
-    ContextSource,
+    TrainingContextSource,
     check_context_arguments,
     check_context_source,
     check_embedding_arguments,
@@ -104,7 +104,9 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param context_source: where the training contexts come from: ``"buffer"`` (the default, the paper and the
         authors' code: transitions drawn uniformly from the task's replay ring) or ``"trajectory"`` (the first k
         transitions of one stored trial of the task: what the online belief is built from at step k of a trial,
-        so that pi, Q and V train on the beliefs they meet at meta-test)
+        so that pi, Q and V train on the beliefs they meet at meta-test) or ``"mixed"`` (each task's context, in each
+        step, from either of the two with probability 1/2: the encoder and the networks meet the beliefs of trial
+        prefixes and keep those of buffer draws, which separate the tasks more)
     :param embedding_context_source: where the embedding step's contexts come from, if not from
         ``context_source`` (None, the default): e.g. ``"trajectory"`` with ``embedding_target="held_out"`` trains the
         encoder to read trial prefixes, the online belief's contexts, while pi, Q and V keep learning on the beliefs
@@ -182,8 +184,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_reduction: EmbeddingReduction = "mean",
         embedding_target: EmbeddingTarget = "context",
         context_sizes: ContextSizes = "uniform",
-        context_source: ContextSource = "buffer",
-        embedding_context_source: ContextSource | None = None,
+        context_source: TrainingContextSource = "buffer",
+        embedding_context_source: TrainingContextSource | None = None,
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
@@ -365,7 +367,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         high: int,
         draws: int = 1,
         pad: bool = False,
-        source: ContextSource | None = None,
+        source: TrainingContextSource | None = None,
     ) -> tuple[list[th.Tensor], th.Tensor, th.Tensor, int | None]:
         """
         Contexts of k_i transitions from each task's own buffer, k_i uniform in [low, high] per task, as flat rows:
@@ -384,11 +386,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         sizes = th.randint(low, high + 1, (len(tasks),), device=self.device)
         lengths = sizes.cpu().numpy()
         task_of_row = np.repeat(np.arange(len(tasks)), lengths)
-        if (source or self.context_source) == "trajectory":
-            sample = self.replay_buffer.sample_trial_prefixes
-        else:
-            sample = self.replay_buffer.sample_task_prefixes
-        rows = [sample(tasks, width, lengths).transitions()]
+        rows = [self._contexts_from(source or self.context_source, tasks, width, lengths)]
         # held-out targets are uniform draws from the whole task buffer, whatever the contexts' source: a trial
         # prefix must then predict the task's transitions everywhere, not only those near the trial's start
         rows += [self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions() for _ in range(draws - 1)]
@@ -399,6 +397,18 @@ class ELUE(MetaOffPolicyAlgorithm):
             rows = [th.cat([x, x.new_zeros(padding, x.shape[1])]) for x in rows]
             task_of_row = np.concatenate([task_of_row, np.zeros(padding, dtype=task_of_row.dtype)])
         return rows, th.as_tensor(task_of_row, device=self.device), sizes.unsqueeze(-1).float(), n_rows
+
+    def _contexts_from(self, source: TrainingContextSource, tasks: np.ndarray, width: int, lengths: np.ndarray) -> th.Tensor:
+        """The flat context rows of ``_context_rows``, each task's from ``source``."""
+        if source == "mixed":
+            from_trial = np.random.random(len(tasks)) < 0.5
+            trial = self._contexts_from("trajectory", tasks, width, lengths)
+            drawn = self._contexts_from("buffer", tasks, width, lengths)
+            row_from_trial = th.as_tensor(np.repeat(from_trial, lengths), device=self.device).unsqueeze(-1)
+            return th.where(row_from_trial, trial, drawn)
+        if source == "trajectory":
+            return self.replay_buffer.sample_trial_prefixes(tasks, width, lengths).transitions()
+        return self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions()
 
     def _embedding_step(self, logs: TrainLogs) -> None:
         """

@@ -7,9 +7,12 @@ from sb3_elue.elue.embedding import EMBEDDING_REDUCTIONS, EMBEDDING_TARGETS
 # How many transitions the training contexts hold (ELUE's context_sizes)
 ContextSizes = Literal["uniform", "max"]
 CONTEXT_SIZES = ("uniform", "max")
-# Where the training contexts come from (ELUE's context_source)
+# Where one context comes from: uniform draws from the task's buffer, or the start of one stored trial
 ContextSource = Literal["buffer", "trajectory"]
 CONTEXT_SOURCES = ("buffer", "trajectory")
+# Where ELUE's training contexts come from (context_source): one of the two, or each task's from either at random
+TrainingContextSource = Literal["buffer", "trajectory", "mixed"]
+TRAINING_CONTEXT_SOURCES = ("buffer", "trajectory", "mixed")
 
 
 def check_context_arguments(context_sizes: str, context_source: str) -> None:
@@ -21,11 +24,12 @@ def check_context_arguments(context_sizes: str, context_source: str) -> None:
     check_context_source(context_source)
 
 
-def check_context_source(context_source: str) -> None:
-    if context_source not in CONTEXT_SOURCES:
+def check_context_source(context_source: str, sources: tuple[str, ...] = TRAINING_CONTEXT_SOURCES) -> None:
+    if context_source not in sources:
+        mixed = ", or either at random per task" if "mixed" in sources else ""
         raise ValueError(
-            f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, or the start "
-            f"of one stored trial), got {context_source!r}."
+            f"context_source must be one of {sources} (uniform draws from the task's buffer, or the start "
+            f"of one stored trial{mixed}), got {context_source!r}."
         )
 
 

@@ -1,7 +1,7 @@
 """Belief diagnostics of a saved ELUE model: is its belief broken (over-confident, uninformative, unused) or slow?
 
     python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
-        [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory]
+        [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory|window]
         [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--returns T] [--json OUT]
 
 The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
@@ -170,7 +170,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--context-source",
         choices=CONTEXT_SOURCES,
         default="buffer",
-        help="contexts drawn uniformly from the task's buffer, or the first k transitions of a stored trial (in-trial)",
+        help="contexts drawn uniformly from the task's buffer, the first k transitions of a stored trial (in-trial), "
+        "or k consecutive ones from anywhere in a trial (a sliding window's)",
     )
     parser.add_argument("--heldout", type=int, default=16, help="held-out transitions scored per context")
     parser.add_argument("--replay-buffer", default=None, help="replay buffer file (model.save_replay_buffer)")

@@ -288,6 +288,27 @@ def test_trial_prefixes_are_the_first_steps_of_a_stored_trial(capacity):
     assert starts == {start for start in range(0, 100, 20) if start >= oldest}
 
 
+@pytest.mark.parametrize("capacity", [1000, 95])
+def test_trial_windows_are_consecutive_stored_steps_starting_anywhere(capacity):
+    buffer = trial_buffer(capacity, trial_length=20, steps=105)
+    oldest = 105 - min(capacity, 105)
+    firsts = set()
+    for _ in range(300):
+        batch = buffer.sample_trial_windows([0, 0], 10, np.array([10, 4]))
+        steps = batch.observations[:, 1].to(th.int64).tolist()
+        for window in (steps[:10], steps[10:]):
+            assert window == list(range(window[0], window[0] + len(window)))
+            firsts.add(window[0])
+    # every start from the oldest stored row to the last with 10 stored rows from it on, trial starts or not
+    assert firsts == set(range(oldest, 105 - 10 + 1))
+
+
+def test_trial_windows_of_a_ring_shorter_than_the_window_stay_within_its_rows():
+    buffer = trial_buffer(1000, trial_length=20, steps=6)
+    steps = buffer.sample_trial_windows([0], 10, np.array([10])).observations[:, 1].to(th.int64).tolist()
+    assert set(steps) == set(range(6))
+
+
 def test_trial_prefixes_fall_back_to_uniform_draws_without_trial_starts():
     buffer = make_buffer(100)
     for step in range(30):

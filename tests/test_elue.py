@@ -123,13 +123,22 @@ def test_training_contexts_hold_the_sizes_asked_for(tiny_elue, context_sizes):
         assert {1, k} <= sizes["embedding"] and {0, k - 1} <= sizes["rl"]
 
 
+SAMPLER_OF_SOURCE = {"buffer": "sample_task_prefixes", "trajectory": "sample_trial_prefixes", "window": "sample_trial_windows"}
+
+
 @pytest.mark.parametrize(
     "context_source, embedding_target",
-    [("buffer", "context"), ("trajectory", "context"), ("buffer", "held_out"), ("trajectory", "held_out")],
+    [
+        ("buffer", "context"),
+        ("trajectory", "context"),
+        ("window", "context"),
+        ("buffer", "held_out"),
+        ("trajectory", "held_out"),
+    ],
 )
 def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_source, embedding_target):
     model = tiny_elue(context_source=context_source, embedding_target=embedding_target)
-    buffer, calls = model.replay_buffer, {"sample_task_prefixes": 0, "sample_trial_prefixes": 0}
+    buffer, calls = model.replay_buffer, dict.fromkeys(SAMPLER_OF_SOURCE.values(), 0)
 
     def counted(name):
         method = getattr(buffer, name)
@@ -143,7 +152,7 @@ def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_sou
     for name in calls:
         setattr(buffer, name, counted(name))
     model.learn(TINY["learning_starts"] + 20)
-    used = "sample_trial_prefixes" if context_source == "trajectory" else "sample_task_prefixes"
+    used = SAMPLER_OF_SOURCE[context_source]
     if context_source == "trajectory" and embedding_target == "held_out":
         # the decoders' targets are uniform draws from the whole task buffer, one per embedding step
         assert calls["sample_trial_prefixes"] > 0

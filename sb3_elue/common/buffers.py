@@ -410,6 +410,28 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
+    def sample_trial_windows(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
+        """
+        ``lengths[i]`` consecutive transitions of task i, in the order they were stored, from a start drawn
+        uniformly among the stored rows with ``n_per_task`` stored rows from it on: what a sliding-window online
+        belief holds at any step of a trial. A window may run from one trial into the task's next, as a sliding window
+        over a trial of several episodes does; a ring with fewer than ``n_per_task`` rows wraps round its own rows.
+
+        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
+        :param n_per_task: the longest window asked for (>= max(lengths))
+        :param lengths: transitions kept per task, each in [0, n_per_task]
+        :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
+        """
+        slots = self._slots_of(task_ids)
+        sizes, positions = self._sizes[slots], self._positions[slots]
+        oldest = np.where(sizes == self.buffer_size, positions, 0)  # a full ring's oldest row is at its write position
+        starts = (np.random.random(len(slots)) * np.maximum(sizes - n_per_task + 1, 1)).astype(np.int64)
+        offsets = np.arange(n_per_task)
+        rows = (oldest[:, None] + (starts[:, None] + offsets) % sizes[:, None]) % self.buffer_size
+        keep = offsets < np.asarray(lengths).reshape(-1, 1)
+        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
+
     def _sample_rows(self, slots: np.ndarray, n_per_task: int) -> np.ndarray:
         """Rows [len(slots), n_per_task] drawn uniformly with replacement within each slot's ring."""
         sizes = self._sizes[slots][:, None]

@@ -71,7 +71,8 @@ def belief_diagnostics(
     On up to ``n_tasks`` tasks with data (evenly spaced among ``replay_buffer.task_ids()``), ``n_contexts`` contexts of
     ``context_size`` transitions each are drawn from the task's buffer (``context_source="buffer"``: uniformly with
     replacement, as in training at the default; ``"trajectory"``: the first ``context_size`` transitions of a stored
-    trial, in order, as the online belief sees them in the first steps of a trial) and encoded into N(mu, sigma); a
+    trial, in order, as the online belief sees them in the first steps of a trial; ``"window"``: consecutive stored
+    transitions from anywhere in a trial, as a sliding-window online belief sees them) and encoded into N(mu, sigma); a
     fresh uniform draw of ``n_heldout`` transitions of the task per context gives the held-out transitions that the
     decoders score. Returned (plain floats):
 
@@ -110,7 +111,7 @@ def belief_diagnostics(
     :param context_size: transitions per context (default ``model.max_context``)
     :param n_heldout: held-out transitions scored by the decoders per context
     :param seed: seed of the draws (None: numpy's global RNG, advanced by the call)
-    :param context_source: ``"buffer"`` (uniform draws) or ``"trajectory"`` (trial prefixes); see above
+    :param context_source: ``"buffer"`` (uniform draws), ``"trajectory"`` (trial prefixes) or ``"window"``; see above
     :return: the metrics above, keyed by name (see ``BELIEF_METRICS``)
     """
     embedding: EmbeddingModel | None = getattr(model, "embedding", None)
@@ -175,9 +176,10 @@ def _draw(
         saved_rng = np.random.get_state()
         np.random.seed(seed)
     try:
-        if context_source == "trajectory":
+        if context_source in ("trajectory", "window"):
             lengths = np.full(len(rows), context_size)
-            flat = buffer.sample_trial_prefixes(rows, context_size, lengths).transitions()
+            sample = buffer.sample_trial_prefixes if context_source == "trajectory" else buffer.sample_trial_windows
+            flat = sample(rows, context_size, lengths).transitions()
             context = flat.reshape(len(rows), context_size, -1)
         else:
             context = buffer.sample_tasks(rows, context_size).transitions()

@@ -104,7 +104,9 @@ class ELUE(MetaOffPolicyAlgorithm):
     :param context_source: where the training contexts come from: ``"buffer"`` (the default, the paper and the
         authors' code: transitions drawn uniformly from the task's replay ring) or ``"trajectory"`` (the first k
         transitions of one stored trial of the task: what the online belief is built from at step k of a trial,
-        so that pi, Q and V train on the beliefs they meet at meta-test) or ``"mixed"`` (each task's context, in each
+        so that pi, Q and V train on the beliefs they meet at meta-test), ``"window"`` (k consecutive stored
+        transitions of the task from anywhere in a trial: what a sliding-window online belief holds,
+        ``policy_kwargs=dict(online_belief_window=True)``) or ``"mixed"`` (each task's context, in each
         step, from either of the two with probability 1/2: the encoder and the networks meet the beliefs of trial
         prefixes and keep those of buffer draws, which separate the tasks more)
     :param embedding_context_source: where the embedding step's contexts come from, if not from
@@ -408,6 +410,8 @@ class ELUE(MetaOffPolicyAlgorithm):
             return th.where(row_from_trial, trial, drawn)
         if source == "trajectory":
             return self.replay_buffer.sample_trial_prefixes(tasks, width, lengths).transitions()
+        if source == "window":
+            return self.replay_buffer.sample_trial_windows(tasks, width, lengths).transitions()
         return self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions()
 
     def _embedding_step(self, logs: TrainLogs) -> None:

@@ -7,12 +7,14 @@ from sb3_elue.elue.embedding import EMBEDDING_REDUCTIONS, EMBEDDING_TARGETS
 # How many transitions the training contexts hold (ELUE's context_sizes)
 ContextSizes = Literal["uniform", "max"]
 CONTEXT_SIZES = ("uniform", "max")
-# Where one context comes from: uniform draws from the task's buffer, or the start of one stored trial
-ContextSource = Literal["buffer", "trajectory"]
-CONTEXT_SOURCES = ("buffer", "trajectory")
-# Where ELUE's training contexts come from (context_source): one of the two, or each task's from either at random
-TrainingContextSource = Literal["buffer", "trajectory", "mixed"]
-TRAINING_CONTEXT_SOURCES = ("buffer", "trajectory", "mixed")
+# Where one context comes from: uniform draws from the task's buffer, the start of one stored trial, or consecutive
+# stored steps from anywhere in a trial
+ContextSource = Literal["buffer", "trajectory", "window"]
+CONTEXT_SOURCES = ("buffer", "trajectory", "window")
+# Where ELUE's training contexts come from (context_source): one of those, or each task's from a trial's start or
+# uniform draws at random ("mixed")
+TrainingContextSource = Literal["buffer", "trajectory", "window", "mixed"]
+TRAINING_CONTEXT_SOURCES = ("buffer", "trajectory", "window", "mixed")
 
 
 def check_context_arguments(context_sizes: str, context_source: str) -> None:
@@ -26,10 +28,10 @@ def check_context_arguments(context_sizes: str, context_source: str) -> None:
 
 def check_context_source(context_source: str, sources: tuple[str, ...] = TRAINING_CONTEXT_SOURCES) -> None:
     if context_source not in sources:
-        mixed = ", or either at random per task" if "mixed" in sources else ""
+        mixed = ", or the first two at random per task" if "mixed" in sources else ""
         raise ValueError(
-            f"context_source must be one of {sources} (uniform draws from the task's buffer, or the start "
-            f"of one stored trial{mixed}), got {context_source!r}."
+            f"context_source must be one of {sources} (uniform draws from the task's buffer, the start of one "
+            f"stored trial, consecutive steps from anywhere in one{mixed}), got {context_source!r}."
         )
 
 

@@ -196,36 +196,6 @@ def test_the_embedding_step_can_draw_its_contexts_from_another_source(tiny_elue)
         tiny_elue(embedding_context_source="trial")
 
 
-def test_mixed_contexts_take_each_task_from_a_trial_prefix_or_from_buffer_draws(tiny_elue):
-    """context_source="mixed": each task's context rows are exactly those of one of the two sources, and both occur."""
-    model = tiny_elue(context_source="mixed")
-    model.learn(TINY["learning_starts"] + 20)
-    buffer, drawn = model.replay_buffer, {}
-
-    def recorded(name):
-        method = getattr(buffer, name)
-
-        def spy(*args, **kwargs):
-            batch = method(*args, **kwargs)
-            drawn[name] = batch.transitions()
-            return batch
-
-        return spy
-
-    for name in ("sample_task_prefixes", "sample_trial_prefixes"):
-        setattr(buffer, name, recorded(name))
-    tasks = np.repeat(model._tasks_with_data(), 4)
-    lengths = np.full(len(tasks), 5)
-    seen = set()
-    for _ in range(5):
-        rows = model._contexts_from("mixed", tasks, 5, lengths).view(len(tasks), 5, -1)
-        trial, uniform = (drawn[name].view(len(tasks), 5, -1) for name in ("sample_trial_prefixes", "sample_task_prefixes"))
-        for i in range(len(tasks)):
-            source = "trial" if th.equal(rows[i], trial[i]) else "buffer" if th.equal(rows[i], uniform[i]) else "neither"
-            seen.add(source)
-    assert seen == {"trial", "buffer"}
-
-
 @pytest.mark.parametrize("initial_actions", ["uniform", "prior_policy"])
 def test_initial_sampling_acts_as_asked(tiny_elue, initial_actions):
     model = tiny_elue(initial_actions=initial_actions)

@@ -18,7 +18,7 @@ import torch as th
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.losses import kl_to_standard_normal
 from sb3_elue.elue.embedding import EmbeddingModel
-from sb3_elue.elue.options import CONTEXT_SOURCES, ContextSource, check_context_source
+from sb3_elue.elue.options import ContextSource, check_context_source
 
 if TYPE_CHECKING:
     from sb3_elue.elue.elue import ELUE
@@ -117,7 +117,7 @@ def belief_diagnostics(
     embedding: EmbeddingModel | None = getattr(model, "embedding", None)
     k = int(model.max_context if context_size is None else context_size)
     tasks = _check_arguments(embedding, model.replay_buffer, n_tasks, n_contexts, k, n_heldout)
-    check_context_source(context_source, CONTEXT_SOURCES)
+    check_context_source(context_source)
     assert embedding is not None
     rows = np.repeat(tasks, n_contexts)  # task-major: row t * n_contexts + j is context j of task t
     context, held_out = _draw(model.replay_buffer, rows, k, n_heldout, seed, context_source)

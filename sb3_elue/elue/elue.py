@@ -27,7 +27,7 @@ from sb3_elue.elue.embedding import (
 )
 from sb3_elue.elue.options import (
     ContextSizes,
-    TrainingContextSource,
+    ContextSource,
     check_context_arguments,
     check_context_source,
     check_embedding_arguments,
@@ -106,9 +106,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         transitions of one stored trial of the task: what the online belief is built from at step k of a trial,
         so that pi, Q and V train on the beliefs they meet at meta-test), ``"window"`` (k consecutive stored
         transitions of the task from anywhere in a trial: what a sliding-window online belief holds,
-        ``policy_kwargs=dict(online_belief_window=True)``) or ``"mixed"`` (each task's context, in each
-        step, from either of the two with probability 1/2: the encoder and the networks meet the beliefs of trial
-        prefixes and keep those of buffer draws, which separate the tasks more)
+        ``policy_kwargs=dict(online_belief_window=True)``)
     :param embedding_context_source: where the embedding step's contexts come from, if not from
         ``context_source`` (None, the default): e.g. ``"trajectory"`` with ``embedding_target="held_out"`` trains the
         encoder to read trial prefixes, the online belief's contexts, while pi, Q and V keep learning on the beliefs
@@ -186,8 +184,8 @@ class ELUE(MetaOffPolicyAlgorithm):
         embedding_reduction: EmbeddingReduction = "mean",
         embedding_target: EmbeddingTarget = "context",
         context_sizes: ContextSizes = "uniform",
-        context_source: TrainingContextSource = "buffer",
-        embedding_context_source: TrainingContextSource | None = None,
+        context_source: ContextSource = "buffer",
+        embedding_context_source: ContextSource | None = None,
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
@@ -369,13 +367,13 @@ class ELUE(MetaOffPolicyAlgorithm):
         high: int,
         draws: int = 1,
         pad: bool = False,
-        source: TrainingContextSource | None = None,
+        source: ContextSource | None = None,
     ) -> tuple[list[th.Tensor], th.Tensor, th.Tensor, int | None]:
         """
         Contexts of k_i transitions from each task's own buffer, k_i uniform in [low, high] per task, as flat rows:
         the first k_i of ``width`` transitions sampled per task (numpy's stream as ``sample_tasks``; no row beyond
-        a context is gathered or encoded), uniform draws or the start of a stored trial (``source``, by default
-        ``context_source``).
+        a context is gathered or encoded), uniform draws, the start of a stored trial or a window of one (``source``,
+        by default ``context_source``).
 
         :param draws: independent samples of the same sizes (the embedding step's held-out targets are a second,
             always drawn uniformly)
@@ -400,14 +398,8 @@ class ELUE(MetaOffPolicyAlgorithm):
             task_of_row = np.concatenate([task_of_row, np.zeros(padding, dtype=task_of_row.dtype)])
         return rows, th.as_tensor(task_of_row, device=self.device), sizes.unsqueeze(-1).float(), n_rows
 
-    def _contexts_from(self, source: TrainingContextSource, tasks: np.ndarray, width: int, lengths: np.ndarray) -> th.Tensor:
-        """The flat context rows of ``_context_rows``, each task's from ``source``."""
-        if source == "mixed":
-            from_trial = np.random.random(len(tasks)) < 0.5
-            trial = self._contexts_from("trajectory", tasks, width, lengths)
-            drawn = self._contexts_from("buffer", tasks, width, lengths)
-            row_from_trial = th.as_tensor(np.repeat(from_trial, lengths), device=self.device).unsqueeze(-1)
-            return th.where(row_from_trial, trial, drawn)
+    def _contexts_from(self, source: ContextSource, tasks: np.ndarray, width: int, lengths: np.ndarray) -> th.Tensor:
+        """The flat context rows of ``_context_rows``, drawn as ``source`` says."""
         if source == "trajectory":
             return self.replay_buffer.sample_trial_prefixes(tasks, width, lengths).transitions()
         if source == "window":

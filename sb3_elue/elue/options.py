@@ -11,10 +11,6 @@ CONTEXT_SIZES = ("uniform", "max")
 # stored steps from anywhere in a trial
 ContextSource = Literal["buffer", "trajectory", "window"]
 CONTEXT_SOURCES = ("buffer", "trajectory", "window")
-# Where ELUE's training contexts come from (context_source): one of those, or each task's from a trial's start or
-# uniform draws at random ("mixed")
-TrainingContextSource = Literal["buffer", "trajectory", "window", "mixed"]
-TRAINING_CONTEXT_SOURCES = ("buffer", "trajectory", "window", "mixed")
 
 
 def check_context_arguments(context_sizes: str, context_source: str) -> None:
@@ -26,12 +22,11 @@ def check_context_arguments(context_sizes: str, context_source: str) -> None:
     check_context_source(context_source)
 
 
-def check_context_source(context_source: str, sources: tuple[str, ...] = TRAINING_CONTEXT_SOURCES) -> None:
-    if context_source not in sources:
-        mixed = ", or the first two at random per task" if "mixed" in sources else ""
+def check_context_source(context_source: str) -> None:
+    if context_source not in CONTEXT_SOURCES:
         raise ValueError(
-            f"context_source must be one of {sources} (uniform draws from the task's buffer, the start of one "
-            f"stored trial, consecutive steps from anywhere in one{mixed}), got {context_source!r}."
+            f"context_source must be one of {CONTEXT_SOURCES} (uniform draws from the task's buffer, the start of one "
+            f"stored trial, consecutive steps from anywhere in one), got {context_source!r}."
         )
 
 

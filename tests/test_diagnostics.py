@@ -69,7 +69,7 @@ def test_keys_finite_and_consistent(model):
     assert all(math.isfinite(value) for value in belief_diagnostics(model, n_tasks=100).values())
 
 
-def test_in_trial_contexts_are_the_start_of_a_stored_trial(model):
+def test_in_trial_contexts_are_the_start_of_a_stored_trial_and_windows_consecutive_steps(model):
     from sb3_elue.elue.diagnostics import _draw
 
     obs_dim = model.embedding.obs_dim
@@ -86,6 +86,14 @@ def test_in_trial_contexts_are_the_start_of_a_stored_trial(model):
     metrics = belief_diagnostics(model, context_size=k, context_source="trajectory", seed=0)
     assert metrics["mu_within_std"] == 0.0 and metrics["sigma_over_within"] == math.inf
     assert belief_diagnostics(model, context_size=k, seed=0)["mu_within_std"] > 0.0
+    # windows are consecutive steps from anywhere in the trial: within 8 steps of 20-step episodes the chain breaks
+    # at most once (an episode's reset), and windows do not all start where the trial does
+    windows, _ = _draw(model.replay_buffer, tasks, k, 5, 0, "window")
+    prefixes, _ = _draw(model.replay_buffer, tasks, k, 5, 0, "trajectory")
+    breaks = (~th.isclose(windows[:, :-1, -obs_dim:], windows[:, 1:, :obs_dim]).all(dim=-1)).sum(dim=1)
+    assert (breaks <= 1).all() and (breaks == 0).any()
+    assert not th.equal(windows[:, 0], prefixes[:, 0])
+    assert belief_diagnostics(model, context_size=k, context_source="window", seed=0)["mu_within_std"] > 0.0
     with pytest.raises(ValueError, match="context_source must be one of"):
         belief_diagnostics(model, context_source="episodes")
 

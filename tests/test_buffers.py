@@ -273,18 +273,21 @@ def trial_buffer(capacity: int, trial_length: int, steps: int) -> MultiTaskRepla
     return buffer
 
 
+def consecutive_runs(sample, draws: int):
+    """The first step of each run of ``sample([0, 0], 10, [10, 4])`` (two per draw), each checked to be consecutive."""
+    for _ in range(draws):
+        steps = sample([0, 0], 10, np.array([10, 4])).observations[:, 1].to(th.int64).tolist()
+        for run in (steps[:10], steps[10:]):
+            assert run == list(range(run[0], run[0] + len(run)))
+            yield run[0]
+
+
 @pytest.mark.parametrize("capacity", [1000, 95])  # a ring not yet full, and one that has wrapped
 def test_trial_prefixes_are_the_first_steps_of_a_stored_trial(capacity):
     # trials start at steps 0, 20, ..., 100; the one at 100 holds only 5 rows: never a 10-row prefix
     buffer = trial_buffer(capacity, trial_length=20, steps=105)
     oldest = 105 - min(capacity, 105)
-    starts = set()
-    for _ in range(200):
-        batch = buffer.sample_trial_prefixes([0, 0], 10, np.array([10, 4]))
-        steps = batch.observations[:, 1].to(th.int64).tolist()
-        for first, prefix in ((steps[0], steps[:10]), (steps[10], steps[10:])):
-            assert first % 20 == 0 and first >= oldest and prefix == list(range(first, first + len(prefix)))
-            starts.add(first)
+    starts = set(consecutive_runs(buffer.sample_trial_prefixes, 200))
     assert starts == {start for start in range(0, 100, 20) if start >= oldest}
 
 
@@ -292,15 +295,8 @@ def test_trial_prefixes_are_the_first_steps_of_a_stored_trial(capacity):
 def test_trial_windows_are_consecutive_stored_steps_starting_anywhere(capacity):
     buffer = trial_buffer(capacity, trial_length=20, steps=105)
     oldest = 105 - min(capacity, 105)
-    firsts = set()
-    for _ in range(300):
-        batch = buffer.sample_trial_windows([0, 0], 10, np.array([10, 4]))
-        steps = batch.observations[:, 1].to(th.int64).tolist()
-        for window in (steps[:10], steps[10:]):
-            assert window == list(range(window[0], window[0] + len(window)))
-            firsts.add(window[0])
     # every start from the oldest stored row to the last with 10 stored rows from it on, trial starts or not
-    assert firsts == set(range(oldest, 105 - 10 + 1))
+    assert set(consecutive_runs(buffer.sample_trial_windows, 300)) == set(range(oldest, 105 - 10 + 1))
 
 
 def test_trial_windows_of_a_ring_shorter_than_the_window_stay_within_its_rows():

@@ -18,7 +18,7 @@ import torch as th
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.losses import kl_to_standard_normal
 from sb3_elue.elue.embedding import EmbeddingModel
-from sb3_elue.elue.options import ContextSource, check_context_source
+from sb3_elue.elue.options import ContextSource, check_context_source, sample_contexts
 
 if TYPE_CHECKING:
     from sb3_elue.elue.elue import ELUE
@@ -176,13 +176,8 @@ def _draw(
         saved_rng = np.random.get_state()
         np.random.seed(seed)
     try:
-        if context_source in ("trajectory", "window"):
-            lengths = np.full(len(rows), context_size)
-            sample = buffer.sample_trial_prefixes if context_source == "trajectory" else buffer.sample_trial_windows
-            flat = sample(rows, context_size, lengths).transitions()
-            context = flat.reshape(len(rows), context_size, -1)
-        else:
-            context = buffer.sample_tasks(rows, context_size).transitions()
+        lengths = np.full(len(rows), context_size)
+        context = sample_contexts(buffer, context_source, rows, context_size, lengths).reshape(len(rows), context_size, -1)
         held_out = buffer.sample_tasks(rows, n_heldout).transitions()
     finally:
         if saved_rng is not None:

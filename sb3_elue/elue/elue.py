@@ -31,6 +31,7 @@ from sb3_elue.elue.options import (
     check_context_arguments,
     check_context_source,
     check_embedding_arguments,
+    sample_contexts,
 )
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 
@@ -386,7 +387,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         sizes = th.randint(low, high + 1, (len(tasks),), device=self.device)
         lengths = sizes.cpu().numpy()
         task_of_row = np.repeat(np.arange(len(tasks)), lengths)
-        rows = [self._contexts_from(source or self.context_source, tasks, width, lengths)]
+        rows = [sample_contexts(self.replay_buffer, source or self.context_source, tasks, width, lengths)]
         # held-out targets are uniform draws from the whole task buffer, whatever the contexts' source: a trial
         # prefix must then predict the task's transitions everywhere, not only those near the trial's start
         rows += [self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions() for _ in range(draws - 1)]
@@ -397,14 +398,6 @@ class ELUE(MetaOffPolicyAlgorithm):
             rows = [th.cat([x, x.new_zeros(padding, x.shape[1])]) for x in rows]
             task_of_row = np.concatenate([task_of_row, np.zeros(padding, dtype=task_of_row.dtype)])
         return rows, th.as_tensor(task_of_row, device=self.device), sizes.unsqueeze(-1).float(), n_rows
-
-    def _contexts_from(self, source: ContextSource, tasks: np.ndarray, width: int, lengths: np.ndarray) -> th.Tensor:
-        """The flat context rows of ``_context_rows``, drawn as ``source`` says."""
-        if source == "trajectory":
-            return self.replay_buffer.sample_trial_prefixes(tasks, width, lengths).transitions()
-        if source == "window":
-            return self.replay_buffer.sample_trial_windows(tasks, width, lengths).transitions()
-        return self.replay_buffer.sample_task_prefixes(tasks, width, lengths).transitions()
 
     def _embedding_step(self, logs: TrainLogs) -> None:
         """

@@ -2,6 +2,10 @@
 
 from typing import Literal
 
+import numpy as np
+import torch as th
+
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.elue.embedding import EMBEDDING_REDUCTIONS, EMBEDDING_TARGETS
 
 # How many transitions the training contexts hold (ELUE's context_sizes)
@@ -11,6 +15,19 @@ CONTEXT_SIZES = ("uniform", "max")
 # stored steps from anywhere in a trial
 ContextSource = Literal["buffer", "trajectory", "window"]
 CONTEXT_SOURCES = ("buffer", "trajectory", "window")
+# The buffer's sampler of each source: the first lengths[i] of n_per_task transitions of task i, as flat rows
+_SAMPLER_OF_SOURCE = {
+    "buffer": "sample_task_prefixes",
+    "trajectory": "sample_trial_prefixes",
+    "window": "sample_trial_windows",
+}
+
+
+def sample_contexts(
+    buffer: MultiTaskReplayBuffer, source: ContextSource, tasks: np.ndarray, n_per_task: int, lengths: np.ndarray
+) -> th.Tensor:
+    """Flat context rows [sum(lengths), transition_dim], task i's ``lengths[i]`` drawn from ``source``."""
+    return getattr(buffer, _SAMPLER_OF_SOURCE[source])(tasks, n_per_task, lengths).transitions()
 
 
 def check_context_arguments(context_sizes: str, context_source: str) -> None:

@@ -299,6 +299,28 @@ def test_trial_windows_are_consecutive_stored_steps_starting_anywhere(capacity):
     assert set(consecutive_runs(buffer.sample_trial_windows, 300)) == set(range(oldest, 105 - 10 + 1))
 
 
+@pytest.mark.parametrize("capacity", [1000, 95])  # with 95 rows the trial starting at step 0 is no longer stored
+def test_histories_are_each_drawn_transitions_own_trial_from_its_start(capacity):
+    buffer = trial_buffer(capacity, trial_length=20, steps=105)
+    oldest = 105 - min(capacity, 105)
+    np.random.seed(0)
+    batch, trials, trial_of, steps = buffer.sample_tasks_with_histories([0, 0, 0], 50, 8)
+    drawn = batch.observations[..., 1].reshape(-1).to(th.int64)
+    trial_first_steps = trials[:, :, 1].to(th.int64)  # the state (step) of each gathered row
+    assert len(set(trial_first_steps[:, 0].tolist())) == len(trials)  # each trial gathered once
+    for step, trial, t in zip(drawn.tolist(), trial_of.tolist(), steps.tolist(), strict=True):
+        start = step - step % 20
+        if start < oldest:  # the trial's start was overwritten
+            assert t == 0
+            continue
+        assert t == step % 20
+        known = min(t + 1, 8)  # the rows up to the drawn one; those after it may not be stored yet
+        assert trial_first_steps[trial, :known].tolist() == list(range(start, start + known))
+    # the same random draws as sample_tasks
+    np.random.seed(0)
+    assert th.equal(buffer.sample_tasks([0, 0, 0], 50).observations, batch.observations)
+
+
 def test_trial_windows_of_a_ring_shorter_than_the_window_stay_within_its_rows():
     buffer = trial_buffer(1000, trial_length=20, steps=6)
     steps = buffer.sample_trial_windows([0], 10, np.array([10])).observations[:, 1].to(th.int64).tolist()

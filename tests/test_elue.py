@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from test_fused_update import fixed_batch
 from tiny import ENV_ID, TINY
@@ -162,6 +163,32 @@ def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_sou
     assert buffer._trial_starts[: buffer._n_slots].any(), "the env's new_task flags are stored"
 
 
+def test_history_beliefs_are_the_online_beliefs_the_transitions_were_collected_under(tiny_elue):
+    """rl_beliefs="history": a drawn transition's b is the belief its action was chosen under, b' the next step's."""
+    model = tiny_elue(rl_beliefs="history", learning_starts=10_000)  # collects only: the encoder stays as it is
+    encoder, step_of_action, acted_under = model.policy.embedding.encoder, {}, []
+
+    class RecordBeliefs(BaseCallback):
+        def _on_step(self) -> bool:
+            step_of_action[tuple(self.locals["buffer_actions"][0].round(5))] = len(acted_under)  # random: unique
+            sums, counts = (th.as_tensor(x) for x in self.model._policy_state[:2])
+            acted_under.append((encoder.belief(sums, counts)[0], int(counts[0, 0])))
+            return True
+
+    with pytest.warns(UserWarning, match="no gradient step"):
+        model.learn(200, callback=RecordBeliefs())
+    np.random.seed(0)
+    batch, belief, next_belief = model._history_meta_batch(64)
+    steps = [step_of_action[tuple(a.round(5))] for a in batch.actions.numpy()]
+    for row, step in enumerate(steps):
+        th.testing.assert_close(belief[row], acted_under[step][0], atol=1e-5, rtol=1e-5)
+    # b' is the belief the next step acted under, where that step is in the same trial (count 0: a new one began)
+    same_trial = [(row, step + 1) for row, step in enumerate(steps) if step + 1 < 200 and acted_under[step + 1][1] > 0]
+    assert len(same_trial) > 32
+    for row, step in same_trial:
+        th.testing.assert_close(next_belief[row], acted_under[step][0], atol=1e-5, rtol=1e-5)
+
+
 def test_the_embedding_step_can_draw_its_contexts_from_another_source(tiny_elue):
     """embedding_context_source="trajectory": the embedding step reads trial prefixes, the RL step's beliefs buffer draws."""
     model = tiny_elue(embedding_context_source="trajectory", embedding_target="held_out")
@@ -258,6 +285,11 @@ def test_bad_arguments_say_what_is_wrong(tiny_elue):
         tiny_elue(context_source="episodes")
     with pytest.raises(ValueError, match="initial_actions must be one of"):
         tiny_elue(initial_actions="random")
+    with pytest.raises(ValueError, match="rl_beliefs must be one of"):
+        tiny_elue(rl_beliefs="online")
+    for online in ({"online_belief_window": True}, {"online_belief_limit": None}):
+        with pytest.raises(ValueError, match='rl_beliefs="history" trains on the online belief fixed'):
+            tiny_elue(rl_beliefs="history", policy_kwargs={**TINY["policy_kwargs"], **online})
     with pytest.raises(ValueError, match="net_arch as a dict"):
         tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "net_arch": {"pi": [8]}})
 

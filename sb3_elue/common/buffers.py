@@ -432,6 +432,53 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
+    def sample_tasks_with_histories(
+        self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, history: int
+    ) -> tuple[TaskBatch, th.Tensor, th.Tensor, th.Tensor]:
+        """
+        :meth:`sample_tasks`' draws (the same random numbers) and, for each drawn transition, the trial it was
+        collected in: what an online belief fixed after ``history`` transitions held when the transition's action
+        was chosen is the first min(t, ``history``) transitions of that trial, t the transition's step in it. Each
+        trial's first ``history`` rows are gathered once, however many of its transitions are drawn. A transition
+        whose trial start is no longer stored (the oldest trial of a full ring) gets t = 0.
+
+        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
+        :param n_per_task: transitions per task
+        :param history: rows of each trial gathered from its start
+        :return: the batch ``[tasks, n_per_task, ...]``; the trials' first rows ``[trials, history, transition_dim]``
+            (rows past a trial's newest stored one are whatever the ring holds there: only the first t + 1 are
+            meaningful); the trial of each drawn transition and its step t in the trial, ``[tasks * n_per_task]``
+        """
+        slots = self._slots_of(task_ids)
+        rows = self._sample_rows(slots, n_per_task)
+        trial_starts = rows.copy()
+        steps = np.zeros(rows.shape, dtype=np.int64)
+        for i, slot in enumerate(slots):
+            position = int(self._positions[slot])
+            starts = np.flatnonzero(self._trial_starts[slot, : self._sizes[slot]])
+            if len(starts) == 0:
+                continue
+            # ages (rows written since; 0 = the newest) order the ring in time whether or not it has wrapped
+            age = (position - 1 - rows[i]) % self.buffer_size
+            start_ages = np.sort((position - 1 - starts) % self.buffer_size)
+            # a row's trial began at the youngest start no younger than the row itself
+            j = np.searchsorted(start_ages, age)
+            found = j < len(start_ages)
+            start_age = start_ages[np.minimum(j, len(start_ages) - 1)]
+            trial_starts[i] = np.where(found, (position - 1 - start_age) % self.buffer_size, rows[i])
+            steps[i] = np.where(found, start_age - age, 0)
+        keys, trial_of = np.unique(slots[:, None] * self.buffer_size + trial_starts, return_inverse=True)
+        slot_of_trial, start_of_trial = np.divmod(keys, self.buffer_size)
+        trial_rows = (start_of_trial[:, None] + np.arange(history)) % self.buffer_size
+        batch = self._gather(slots[:, None] * self.buffer_size + rows)
+        trials = self._gather(slot_of_trial[:, None] * self.buffer_size + trial_rows)
+        return (
+            TaskBatch(*(th.as_tensor(x, device=self.device) for x in batch)),
+            TaskBatch(*(th.as_tensor(x, device=self.device) for x in trials)).transitions(),
+            th.as_tensor(trial_of.reshape(-1), device=self.device),
+            th.as_tensor(steps.reshape(-1), device=self.device),
+        )
+
     def _sample_rows(self, slots: np.ndarray, n_per_task: int) -> np.ndarray:
         """Rows [len(slots), n_per_task] drawn uniformly with replacement within each slot's ring."""
         sizes = self._sizes[slots][:, None]

@@ -99,6 +99,27 @@ class SetEncoder(nn.Module):
         return features.new_zeros(n_tasks, self.representation_dim).index_add_(0, task_of_row, features)
 
 
+def history_beliefs(
+    encoder: SetEncoder, trials: th.Tensor, trial_of: th.Tensor, steps: th.Tensor, limit: int
+) -> tuple[th.Tensor, th.Tensor]:
+    """
+    The online beliefs (fixed after ``limit`` transitions) under which stored transitions were collected, and the
+    ones after them: b from the first min(t, limit) transitions of the transition's trial, b' from min(t + 1, limit).
+
+    :param trials: the first ``limit`` transitions of each trial [trials, limit, transition_dim]
+    :param trial_of: the trial of each transition [n]
+    :param steps: each transition's step t in its trial [n]
+    :return: b and b' [n, belief_dim]
+    """
+    features = encoder.features(trials)
+    prefix_sums = th.cat([features.new_zeros(features.shape[0], 1, features.shape[-1]), features.cumsum(dim=1)], dim=1)
+    count = steps.clamp(max=limit)
+    next_count = (steps + 1).clamp(max=limit)
+    belief = encoder.belief(prefix_sums[trial_of, count], count.unsqueeze(-1).float())
+    next_belief = encoder.belief(prefix_sums[trial_of, next_count], next_count.unsqueeze(-1).float())
+    return belief, next_belief
+
+
 def update_belief_state(
     encoder: SetEncoder,
     observation: dict[str, th.Tensor],

@@ -18,6 +18,7 @@ from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocas
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
+from sb3_elue.elue.belief import history_beliefs
 from sb3_elue.elue.diagnostics import belief_diagnostics
 from sb3_elue.elue.embedding import (
     EmbeddingModel,
@@ -28,9 +29,11 @@ from sb3_elue.elue.embedding import (
 from sb3_elue.elue.options import (
     ContextSizes,
     ContextSource,
+    RLBeliefs,
     check_context_arguments,
     check_context_source,
     check_embedding_arguments,
+    check_rl_beliefs,
     sample_contexts,
 )
 from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
@@ -112,6 +115,12 @@ class ELUE(MetaOffPolicyAlgorithm):
         ``context_source`` (None, the default): e.g. ``"trajectory"`` with ``embedding_target="held_out"`` trains the
         encoder to read trial prefixes, the online belief's contexts, while pi, Q and V keep learning on the beliefs
         of buffer draws
+    :param rl_beliefs: the beliefs pi, Q and V train on: ``"context"`` (the default, the paper: b from a context
+        drawn as ``context_source`` and ``context_sizes`` say, shared by the task's transitions of the meta-batch, and
+        b' with the transition added) or ``"history"`` (each transition's own online belief, the one its action was
+        chosen under: the first min(t, ``online_belief_limit``) transitions of its trial, t its step in the trial,
+        and b' with one more; the beliefs met at meta-test, and values that count what a step reveals of the task).
+        ``"history"`` needs the online belief fixed after ``online_belief_limit`` transitions (no sliding window)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -187,6 +196,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         context_sizes: ContextSizes = "uniform",
         context_source: ContextSource = "buffer",
         embedding_context_source: ContextSource | None = None,
+        rl_beliefs: RLBeliefs = "context",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
@@ -209,6 +219,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         check_context_arguments(context_sizes, context_source)
         if embedding_context_source is not None:
             check_context_source(embedding_context_source)
+        check_rl_beliefs(rl_beliefs)
         check_autocast(autocast)
         if not isinstance(compile_update, bool):
             raise TypeError(f"compile_update must be True or False, got {compile_update!r}.")
@@ -248,6 +259,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.context_sizes = context_sizes
         self.context_source = context_source
         self.embedding_context_source = embedding_context_source
+        self.rl_beliefs = rl_beliefs
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
@@ -286,8 +298,19 @@ class ELUE(MetaOffPolicyAlgorithm):
         self.policy_kwargs.setdefault("online_belief_limit", self.max_context)
         self.policy_kwargs["use_embedding"] = self.use_embedding
         self.policy_kwargs["use_bottleneck"] = self.ent_coef is None
+        self._check_history_beliefs()
         super()._setup_model()
         self._setup_action_entropy()
+
+    def _check_history_beliefs(self) -> None:
+        limit, window = self.policy_kwargs["online_belief_limit"], self.policy_kwargs.get("online_belief_window", False)
+        if self.rl_beliefs == "history" and (limit is None or window):
+            raise ValueError(
+                'rl_beliefs="history" trains on the online belief fixed after online_belief_limit transitions, but '
+                f"the policy's online belief is {'a sliding window' if window else 'never fixed'} "
+                f"(policy_kwargs online_belief_limit={limit}, online_belief_window={window}): set online_belief_limit "
+                'to an integer and online_belief_window=False, or use rl_beliefs="context".'
+            )
 
     def _check_buffer_size(self) -> None:
         per_task_batch = self.batch_size // self.meta_batch_size
@@ -450,12 +473,31 @@ class ELUE(MetaOffPolicyAlgorithm):
         belief, next_belief = beliefs[:n_tasks], beliefs[n_tasks:].view(n_tasks, n, -1)
         return belief.unsqueeze(1).expand(-1, n, -1), next_belief
 
+    def _history_meta_batch(self, batch_size: int) -> tuple[TaskBatch, th.Tensor, th.Tensor]:
+        """
+        A meta-batch as ``_sample_meta_batch`` draws it, flat, with each transition's own online belief and the
+        one after it (``rl_beliefs="history"``).
+        """
+        assert self.embedding is not None
+        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
+        limit = self.policy.online_belief_limit
+        assert limit is not None  # _check_history_beliefs
+        batch, trials, trial_of, steps = self.replay_buffer.sample_tasks_with_histories(
+            tasks, batch_size // self.meta_batch_size, limit
+        )
+        with th.no_grad():
+            belief, next_belief = history_beliefs(self.embedding.encoder, trials, trial_of, steps, limit)
+        return batch.merge_tasks(), belief, next_belief
+
     def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
         """Eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on a meta-batch of tasks."""
-        tasks, batch = self._sample_meta_batch(batch_size)
-        belief, next_belief = self._training_beliefs(tasks, batch)
-        belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
-        flat = batch.merge_tasks()
+        if self.rl_beliefs == "history" and self.embedding is not None:
+            flat, belief, next_belief = self._history_meta_batch(batch_size)
+        else:
+            tasks, batch = self._sample_meta_batch(batch_size)
+            belief, next_belief = self._training_beliefs(tasks, batch)
+            belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
+            flat = batch.merge_tasks()
         self.update_networks(flat, NetworkBeliefs(belief, belief, belief, next_belief), logs)
 
     def update_networks(self, batch: TaskBatch, beliefs: NetworkBeliefs, logs: TrainLogs) -> None:

@@ -15,6 +15,10 @@ CONTEXT_SIZES = ("uniform", "max")
 # stored steps from anywhere in a trial
 ContextSource = Literal["buffer", "trajectory", "window"]
 CONTEXT_SOURCES = ("buffer", "trajectory", "window")
+# The beliefs pi, Q and V train on (ELUE's rl_beliefs): those of contexts drawn as above, or the online belief each
+# transition was collected under
+RLBeliefs = Literal["context", "history"]
+RL_BELIEFS = ("context", "history")
 # The buffer's sampler of each source: the first lengths[i] of n_per_task transitions of task i, as flat rows
 _SAMPLER_OF_SOURCE = {
     "buffer": "sample_task_prefixes",
@@ -28,6 +32,14 @@ def sample_contexts(
 ) -> th.Tensor:
     """Flat context rows [sum(lengths), transition_dim], task i's ``lengths[i]`` drawn from ``source``."""
     return getattr(buffer, _SAMPLER_OF_SOURCE[source])(tasks, n_per_task, lengths).transitions()
+
+
+def check_rl_beliefs(rl_beliefs: str) -> None:
+    if rl_beliefs not in RL_BELIEFS:
+        raise ValueError(
+            f"rl_beliefs must be one of {RL_BELIEFS} (the beliefs of training contexts, or the online belief each "
+            f"transition was collected under), got {rl_beliefs!r}."
+        )
 
 
 def check_context_arguments(context_sizes: str, context_source: str) -> None:

@@ -361,8 +361,12 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
 
     def _sample_meta_batch(self, batch_size: int) -> tuple[np.ndarray, TaskBatch]:
         """``meta_batch_size`` tasks with data (with replacement) and ``batch_size // meta_batch_size`` transitions of each."""
-        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
+        tasks = self._sample_meta_tasks()
         return tasks, self.replay_buffer.sample_tasks(tasks, batch_size // self.meta_batch_size)
+
+    def _sample_meta_tasks(self) -> np.ndarray:
+        """The ``meta_batch_size`` tasks of an RL meta-batch, drawn with replacement among the tasks with data."""
+        return np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
 
     def _autocast(self) -> contextlib.AbstractContextManager:
         """

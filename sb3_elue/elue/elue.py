@@ -479,7 +479,7 @@ class ELUE(MetaOffPolicyAlgorithm):
         one after it (``rl_beliefs="history"``).
         """
         assert self.embedding is not None
-        tasks = np.random.choice(self._tasks_with_data(), size=self.meta_batch_size)
+        tasks = self._sample_meta_tasks()
         limit = self.policy.online_belief_limit
         assert limit is not None  # _check_history_beliefs
         batch, trials, trial_of, steps = self.replay_buffer.sample_tasks_with_histories(

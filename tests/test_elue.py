@@ -1,6 +1,7 @@
 """ELUE's own behaviour beyond the SB3 contract (tests/test_contract.py): the online belief, the ablations and its
 arguments."""
 
+import itertools
 from collections import defaultdict
 
 import gymnasium as gym
@@ -163,9 +164,13 @@ def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_sou
     assert buffer._trial_starts[: buffer._n_slots].any(), "the env's new_task flags are stored"
 
 
-def test_history_beliefs_are_the_online_beliefs_the_transitions_were_collected_under(tiny_elue):
-    """rl_beliefs="history": a drawn transition's b is the belief its action was chosen under, b' the next step's."""
-    model = tiny_elue(rl_beliefs="history", learning_starts=10_000)  # collects only: the encoder stays as it is
+@pytest.mark.parametrize("rl_beliefs", ["history", "mixed"])
+def test_history_beliefs_are_the_online_beliefs_the_transitions_were_collected_under(tiny_elue, rl_beliefs):
+    """
+    rl_beliefs="history": a drawn transition's b is the belief its action was chosen under, b' the next step's;
+    "mixed": so for the first half of the meta-batch's tasks, and a context's belief shared per task for the rest.
+    """
+    model = tiny_elue(rl_beliefs=rl_beliefs, learning_starts=10_000)  # collects only: the encoder stays as it is
     encoder, step_of_action, acted_under = model.policy.embedding.encoder, {}, []
 
     class RecordBeliefs(BaseCallback):
@@ -178,15 +183,25 @@ def test_history_beliefs_are_the_online_beliefs_the_transitions_were_collected_u
     with pytest.warns(UserWarning, match="no gradient step"):
         model.learn(200, callback=RecordBeliefs())
     np.random.seed(0)
-    batch, belief, next_belief = model._history_meta_batch(64)
+    batch, belief, next_belief = model._rl_meta_batch(64)
+    n_per_task = 64 // model.meta_batch_size
+    n_history = len(batch.actions) if rl_beliefs == "history" else model.meta_batch_size // 2 * n_per_task
     steps = [step_of_action[tuple(a.round(5))] for a in batch.actions.numpy()]
-    for row, step in enumerate(steps):
+    for row, step in enumerate(steps[:n_history]):
         th.testing.assert_close(belief[row], acted_under[step][0], atol=1e-5, rtol=1e-5)
     # b' is the belief the next step acted under, where that step is in the same trial (count 0: a new one began)
-    same_trial = [(row, step + 1) for row, step in enumerate(steps) if step + 1 < 200 and acted_under[step + 1][1] > 0]
-    assert len(same_trial) > 32
+    same_trial = [
+        (row, step + 1) for row, step in enumerate(steps[:n_history]) if step + 1 < 200 and acted_under[step + 1][1] > 0
+    ]
+    assert len(same_trial) > n_history // 2
     for row, step in same_trial:
         th.testing.assert_close(next_belief[row], acted_under[step][0], atol=1e-5, rtol=1e-5)
+    if rl_beliefs == "mixed":
+        context_beliefs = belief[n_history:].reshape(-1, n_per_task, belief.shape[-1])
+        assert len(context_beliefs) == model.meta_batch_size - model.meta_batch_size // 2
+        th.testing.assert_close(context_beliefs, context_beliefs[:, :1].expand_as(context_beliefs))
+        acted = th.stack([acted_under[step][0] for step in steps[n_history:]])
+        assert not th.allclose(belief[n_history:], acted, atol=1e-3), "the rest are not the beliefs acted under"
 
 
 def test_the_embedding_step_can_draw_its_contexts_from_another_source(tiny_elue):
@@ -287,9 +302,11 @@ def test_bad_arguments_say_what_is_wrong(tiny_elue):
         tiny_elue(initial_actions="random")
     with pytest.raises(ValueError, match="rl_beliefs must be one of"):
         tiny_elue(rl_beliefs="online")
-    for online in ({"online_belief_window": True}, {"online_belief_limit": None}):
-        with pytest.raises(ValueError, match='rl_beliefs="history" trains on the online belief fixed'):
-            tiny_elue(rl_beliefs="history", policy_kwargs={**TINY["policy_kwargs"], **online})
+    for online, rl_beliefs in itertools.product(
+        ({"online_belief_window": True}, {"online_belief_limit": None}), ("history", "mixed")
+    ):
+        with pytest.raises(ValueError, match=f"rl_beliefs='{rl_beliefs}' trains on the online belief fixed"):
+            tiny_elue(rl_beliefs=rl_beliefs, policy_kwargs={**TINY["policy_kwargs"], **online})
     with pytest.raises(ValueError, match="net_arch as a dict"):
         tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "net_arch": {"pi": [8]}})
 

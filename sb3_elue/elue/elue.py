@@ -119,8 +119,10 @@ class ELUE(MetaOffPolicyAlgorithm):
         drawn as ``context_source`` and ``context_sizes`` say, shared by the task's transitions of the meta-batch, and
         b' with the transition added) or ``"history"`` (each transition's own online belief, the one its action was
         chosen under: the first min(t, ``online_belief_limit``) transitions of its trial, t its step in the trial,
-        and b' with one more; the beliefs met at meta-test, and values that count what a step reveals of the task).
-        ``"history"`` needs the online belief fixed after ``online_belief_limit`` transitions (no sliding window)
+        and b' with one more; the beliefs met at meta-test, and values that count what a step reveals of the task)
+        or ``"mixed"`` (history beliefs for half of each meta-batch's tasks, ``meta_batch_size // 2``, context beliefs
+        for the rest). ``"history"`` and ``"mixed"`` need the online belief fixed after ``online_belief_limit``
+        transitions (no sliding window)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -304,9 +306,9 @@ class ELUE(MetaOffPolicyAlgorithm):
 
     def _check_history_beliefs(self) -> None:
         limit, window = self.policy_kwargs["online_belief_limit"], self.policy_kwargs.get("online_belief_window", False)
-        if self.rl_beliefs == "history" and (limit is None or window):
+        if self.rl_beliefs != "context" and (limit is None or window):
             raise ValueError(
-                'rl_beliefs="history" trains on the online belief fixed after online_belief_limit transitions, but '
+                f"rl_beliefs={self.rl_beliefs!r} trains on the online belief fixed after online_belief_limit transitions, but "
                 f"the policy's online belief is {'a sliding window' if window else 'never fixed'} "
                 f"(policy_kwargs online_belief_limit={limit}, online_belief_window={window}): set online_belief_limit "
                 'to an integer and online_belief_window=False, or use rl_beliefs="context".'
@@ -473,31 +475,52 @@ class ELUE(MetaOffPolicyAlgorithm):
         belief, next_belief = beliefs[:n_tasks], beliefs[n_tasks:].view(n_tasks, n, -1)
         return belief.unsqueeze(1).expand(-1, n, -1), next_belief
 
-    def _history_meta_batch(self, batch_size: int) -> tuple[TaskBatch, th.Tensor, th.Tensor]:
+    def _history_meta_batch(self, tasks: np.ndarray, n_per_task: int) -> tuple[TaskBatch, th.Tensor, th.Tensor]:
         """
-        A meta-batch as ``_sample_meta_batch`` draws it, flat, with each transition's own online belief and the
-        one after it (``rl_beliefs="history"``).
+        ``n_per_task`` transitions of each of ``tasks``, flat, with each transition's own online belief and the one
+        after it (``rl_beliefs="history"``).
         """
         assert self.embedding is not None
-        tasks = self._sample_meta_tasks()
         limit = self.policy.online_belief_limit
         assert limit is not None  # _check_history_beliefs
-        batch, trials, trial_of, steps = self.replay_buffer.sample_tasks_with_histories(
-            tasks, batch_size // self.meta_batch_size, limit
-        )
+        batch, trials, trial_of, steps = self.replay_buffer.sample_tasks_with_histories(tasks, n_per_task, limit)
         with th.no_grad():
             belief, next_belief = history_beliefs(self.embedding.encoder, trials, trial_of, steps, limit)
         return batch.merge_tasks(), belief, next_belief
 
+    def _context_meta_batch(self, tasks: np.ndarray, n_per_task: int) -> tuple[TaskBatch, th.Tensor, th.Tensor]:
+        """``n_per_task`` transitions of each of ``tasks``, flat, with the beliefs of training contexts."""
+        batch = self.replay_buffer.sample_tasks(tasks, n_per_task)
+        belief, next_belief = self._training_beliefs(tasks, batch)
+        return batch.merge_tasks(), merge_task_axis(belief), merge_task_axis(next_belief)
+
+    def _n_history_tasks(self) -> int:
+        """How many of a meta-batch's tasks train on history beliefs (``rl_beliefs``): none, half or all."""
+        if self.embedding is None or self.rl_beliefs == "context":
+            return 0
+        return self.meta_batch_size // 2 if self.rl_beliefs == "mixed" else self.meta_batch_size
+
+    def _rl_meta_batch(self, batch_size: int) -> tuple[TaskBatch, th.Tensor, th.Tensor]:
+        """
+        A meta-batch, flat, with the beliefs pi, Q and V train on: the first ``_n_history_tasks()`` of its tasks with
+        history beliefs, the rest with the beliefs of training contexts.
+        """
+        tasks = self._sample_meta_tasks()
+        n_per_task, n_history = batch_size // self.meta_batch_size, self._n_history_tasks()
+        parts = []
+        if n_history:
+            parts.append(self._history_meta_batch(tasks[:n_history], n_per_task))
+        if n_history < len(tasks):
+            parts.append(self._context_meta_batch(tasks[n_history:], n_per_task))
+        if len(parts) == 1:
+            return parts[0]
+        (batch, belief, next_belief), (batch_2, belief_2, next_belief_2) = parts
+        joined = TaskBatch(*(th.cat(pair) for pair in zip(batch, batch_2, strict=True)))
+        return joined, th.cat([belief, belief_2]), th.cat([next_belief, next_belief_2])
+
     def _rl_step(self, logs: TrainLogs, batch_size: int) -> None:
         """Eqs. (Q_critic_loss), (V_critic_loss), (actor_loss) on a meta-batch of tasks."""
-        if self.rl_beliefs == "history" and self.embedding is not None:
-            flat, belief, next_belief = self._history_meta_batch(batch_size)
-        else:
-            tasks, batch = self._sample_meta_batch(batch_size)
-            belief, next_belief = self._training_beliefs(tasks, batch)
-            belief, next_belief = merge_task_axis(belief), merge_task_axis(next_belief)
-            flat = batch.merge_tasks()
+        flat, belief, next_belief = self._rl_meta_batch(batch_size)
         self.update_networks(flat, NetworkBeliefs(belief, belief, belief, next_belief), logs)
 
     def update_networks(self, batch: TaskBatch, beliefs: NetworkBeliefs, logs: TrainLogs) -> None:

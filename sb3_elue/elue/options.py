@@ -16,9 +16,9 @@ CONTEXT_SIZES = ("uniform", "max")
 ContextSource = Literal["buffer", "trajectory", "window"]
 CONTEXT_SOURCES = ("buffer", "trajectory", "window")
 # The beliefs pi, Q and V train on (ELUE's rl_beliefs): those of contexts drawn as above, or the online belief each
-# transition was collected under
-RLBeliefs = Literal["context", "history"]
-RL_BELIEFS = ("context", "history")
+# transition was collected under, or the one for half of a meta-batch's tasks and the other for the rest
+RLBeliefs = Literal["context", "history", "mixed"]
+RL_BELIEFS = ("context", "history", "mixed")
 # The buffer's sampler of each source: the first lengths[i] of n_per_task transitions of task i, as flat rows
 _SAMPLER_OF_SOURCE = {
     "buffer": "sample_task_prefixes",
@@ -37,8 +37,8 @@ def sample_contexts(
 def check_rl_beliefs(rl_beliefs: str) -> None:
     if rl_beliefs not in RL_BELIEFS:
         raise ValueError(
-            f"rl_beliefs must be one of {RL_BELIEFS} (the beliefs of training contexts, or the online belief each "
-            f"transition was collected under), got {rl_beliefs!r}."
+            f"rl_beliefs must be one of {RL_BELIEFS} (the beliefs of training contexts, the online belief each "
+            f"transition was collected under, or half and half), got {rl_beliefs!r}."
         )
 
 

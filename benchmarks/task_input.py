@@ -76,8 +76,8 @@ class TaskAsBeliefELUE(ELUE):
         return per_transition, per_transition
 
 
-def build(agent: str, seed: int) -> tuple[ELUE, Any, Any]:
-    """The model, its training env and its eval env (held-out tasks)."""
+def build(agent: str, seed: int, elue_kwargs: dict[str, Any] | None = None) -> tuple[ELUE, Any, Any]:
+    """The model, its training env and its eval env (held-out tasks); ``elue_kwargs`` override the belief agent's."""
     hyperparams = dict(POINT_GOAL_HYPERPARAMS)
     if agent == "task_in_state":
 
@@ -88,7 +88,7 @@ def build(agent: str, seed: int) -> tuple[ELUE, Any, Any]:
         return ELUE("BeliefPolicy", env, seed=seed, **hyperparams, use_embedding=False), env, eval_env
     env, eval_env = make_meta_vec_env(ENV_ID, seed=seed), make_meta_vec_env(ENV_ID, split="test", seed=0)
     if agent == "belief":
-        return ELUE("BeliefPolicy", env, seed=seed, **hyperparams), env, eval_env
+        return ELUE("BeliefPolicy", env, seed=seed, **{**hyperparams, **(elue_kwargs or {})}), env, eval_env
     task_dim = task_vector(unwrap_meta_env(env.envs[0])).dim
     if task_dim % 2:
         raise ValueError(f"task_as_belief needs an even task vector (a belief is 2 x latent_dim), got {task_dim}.")
@@ -96,9 +96,9 @@ def build(agent: str, seed: int) -> tuple[ELUE, Any, Any]:
     return TaskAsBeliefELUE("BeliefPolicy", env, seed=seed, **hyperparams), env, eval_env
 
 
-def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int) -> None:
+def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int, elue_kwargs: dict[str, Any]) -> None:
     th.set_num_threads(1)
-    model, env, eval_env = build(agent, seed)
+    model, env, eval_env = build(agent, seed, elue_kwargs)
     while model.num_timesteps < steps:
         if isinstance(model, TaskAsBeliefELUE):
             model.set_task_source(unwrap_meta_env(env.envs[0]))
@@ -107,6 +107,8 @@ def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int) -> 
             model.set_task_source(unwrap_meta_env(eval_env.envs[0]))
         scores = evaluate_meta(model, eval_env, eval_tasks, EPISODES_PER_TASK, seed=EVAL_SEED)
         point = {"agent": agent, "seed": seed, "steps": model.num_timesteps, "mean": scores.mean.round(3).tolist()}
+        if agent == "belief" and elue_kwargs:
+            point["elue_kwargs"] = elue_kwargs
         print(json.dumps({**point, "success_rate": scores.success_rate.round(3).tolist()}), flush=True)
 
 
@@ -117,10 +119,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=10_000)
     parser.add_argument("--eval-every", type=int, default=2_500)
     parser.add_argument("--eval-tasks", type=int, default=24)
+    parser.add_argument("--elue-kwargs", type=json.loads, default={}, help="JSON dict of the belief agent's ELUE arguments")
     args = parser.parse_args()
     for agent in args.agents:
         for seed in args.seeds:
-            run(agent, seed, args.steps, args.eval_every, args.eval_tasks)
+            run(agent, seed, args.steps, args.eval_every, args.eval_tasks, args.elue_kwargs)
 
 
 if __name__ == "__main__":

@@ -32,6 +32,7 @@ from sb3_elue.baselines.oracle import task_vector
 from sb3_elue.common.buffers import TaskBatch
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.demo import ENV_ID, POINT_GOAL_HYPERPARAMS
+from sb3_elue.elue.policies import BeliefPolicy
 from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
@@ -55,18 +56,25 @@ class TaskInState(gym.ObservationWrapper):
         return {**observation, OBSERVATION_KEY: np.concatenate([observation[OBSERVATION_KEY], task])}
 
 
+class TaskAsBeliefPolicy(BeliefPolicy):
+    """BeliefPolicy that acts on the current task's vector where it would act on its belief."""
+
+    task_source: MetaTaskEnv | None = None  # the env whose current task it acts on
+
+    def task_input(self, obs: Any, state: Any, episode_start: Any, deterministic: bool) -> tuple[th.Tensor, Any]:
+        assert self.task_source is not None, "set_task_source first"
+        task = task_vector(self.task_source).fn(self.task_source)
+        return th.as_tensor(task, dtype=th.float32).reshape(1, -1).repeat(obs[OBSERVATION_KEY].shape[0], 1), state
+
+
 class TaskAsBeliefELUE(ELUE):
     """ELUE whose networks get the task vector where they get the belief (training and acting); the embedding idles."""
 
+    policy: TaskAsBeliefPolicy
+
     def set_task_source(self, meta: MetaTaskEnv) -> None:
         """The env whose current task the policy acts on (the training env, or the eval env while scoring)."""
-        source = task_vector(meta)
-
-        def task_input(obs: Any, state: Any, episode_start: Any, deterministic: bool) -> tuple[th.Tensor, Any]:
-            n = obs[OBSERVATION_KEY].shape[0]
-            return th.as_tensor(source.fn(meta), dtype=th.float32).reshape(1, -1).repeat(n, 1), state
-
-        self.policy.task_input = task_input  # type: ignore[method-assign]
+        self.policy.task_source = meta
 
     def _training_beliefs(self, tasks: np.ndarray, batch: TaskBatch) -> tuple[th.Tensor, th.Tensor]:
         meta = unwrap_meta_env(self.env.envs[0])  # type: ignore[union-attr]
@@ -93,7 +101,7 @@ def build(agent: str, seed: int, elue_kwargs: dict[str, Any] | None = None) -> t
     if task_dim % 2:
         raise ValueError(f"task_as_belief needs an even task vector (a belief is 2 x latent_dim), got {task_dim}.")
     hyperparams["policy_kwargs"] = {**hyperparams["policy_kwargs"], "latent_dim": task_dim // 2}
-    return TaskAsBeliefELUE("BeliefPolicy", env, seed=seed, **hyperparams), env, eval_env
+    return TaskAsBeliefELUE(TaskAsBeliefPolicy, env, seed=seed, **hyperparams), env, eval_env
 
 
 def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int, elue_kwargs: dict[str, Any]) -> None:

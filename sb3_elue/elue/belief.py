@@ -1,11 +1,14 @@
 """The set encoder q_phi(z | c_1..k) = N(g(sum_i f(c_i))) and the running belief state built on it."""
 
+from typing import Literal
+
 import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 from torch.nn import functional as F
 
+from sb3_elue.common.gaussian_product import factor_natural_parameters, product_posterior
 from sb3_elue.common.networks import mlp_forward
 from sb3_elue.envs.meta_env import NEW_TASK_KEY, TRANSITION_KEY
 
@@ -13,18 +16,30 @@ MIN_SIGMA = 1e-4  # keeps log(sigma) and the KL finite
 
 BeliefState = tuple[np.ndarray, ...]  # (running sum of f(c) [n, repr], count [n, 1]) and, for a window, (ring, seen)
 
+# How the encoder pools a context: "deepset", N(g(sum_i f(c_i))) (the paper, eq. deepset); "product", the product
+# of one Gaussian factor N(mu_i, sigma_i^2) = f(c_i) per transition (PEARL's form, g fixed to the product's closed
+# form). Both are a sum of per-transition features, so the running belief is the same O(1) sum either way.
+EncoderAggregation = Literal["deepset", "product"]
+ENCODER_AGGREGATIONS = ("deepset", "product")
+
 
 class SetEncoder(nn.Module):
     """
     Permutation-invariant encoder of a set of transitions (paper eq. deepset). Online it costs O(1) per step:
     a new transition only adds f(c) to a running sum.
 
+    With ``aggregation="product"`` f outputs one Gaussian factor per transition and the summed features are its
+    natural parameters (precision, precision-weighted mean): the posterior's mean is a precision-weighted average of
+    the factors' means, so it settles as the context grows instead of moving with the sum's size, and g is not
+    built (``representation_dim`` is 2 x ``latent_dim``).
+
     :param transition_dim: length of a flattened transition c = (s, a, r, s')
     :param latent_dim: dimension of the task variable z
-    :param representation_dim: output size of f (the summed representation)
+    :param representation_dim: output size of f (the summed representation; deepset only)
     :param f_arch: hidden layers of f
-    :param g_arch: hidden layers of g
+    :param g_arch: hidden layers of g (deepset only)
     :param activation_fn: activation of both networks
+    :param aggregation: ``"deepset"`` (the paper) or ``"product"`` (of Gaussian factors, PEARL's form)
     """
 
     def __init__(
@@ -35,12 +50,18 @@ class SetEncoder(nn.Module):
         f_arch: list[int] | None = None,
         g_arch: list[int] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
+        aggregation: EncoderAggregation = "deepset",
     ):
         super().__init__()
+        if aggregation not in ENCODER_AGGREGATIONS:
+            raise ValueError(f"encoder_aggregation must be one of {ENCODER_AGGREGATIONS}, got {aggregation!r}.")
         self.latent_dim = latent_dim
-        self.representation_dim = representation_dim
-        self.f = nn.Sequential(*create_mlp(transition_dim, representation_dim, f_arch or [300], activation_fn))
-        self.g = nn.Sequential(*create_mlp(representation_dim, 2 * latent_dim, g_arch or [300], activation_fn))
+        self.aggregation = aggregation
+        self.representation_dim = 2 * latent_dim if aggregation == "product" else representation_dim
+        self.f = nn.Sequential(*create_mlp(transition_dim, self.representation_dim, f_arch or [300], activation_fn))
+        self.g: nn.Sequential | None = None
+        if aggregation == "deepset":
+            self.g = nn.Sequential(*create_mlp(representation_dim, 2 * latent_dim, g_arch or [300], activation_fn))
 
     @property
     def belief_dim(self) -> int:
@@ -48,8 +69,11 @@ class SetEncoder(nn.Module):
         return 2 * self.latent_dim
 
     def features(self, transitions: th.Tensor) -> th.Tensor:
-        """f(c) for each transition on the last axis (fp32)."""
-        return mlp_forward(self.f, transitions).float()
+        """f(c) for each transition on the last axis (fp32); for a product, its factor's (precision, weighted mean)."""
+        features = mlp_forward(self.f, transitions).float()
+        if self.g is None:
+            return th.cat(factor_natural_parameters(*features.chunk(2, dim=-1)), dim=-1)
+        return features
 
     def posterior(self, feature_sum: th.Tensor, count: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -58,6 +82,9 @@ class SetEncoder(nn.Module):
         :param feature_sum: sum of f(c) over the context [..., representation_dim]
         :param count: number of transitions in the context [..., 1]
         """
+        if self.g is None:
+            mu, variance = product_posterior(*feature_sum.chunk(2, dim=-1), count)
+            return mu, variance.sqrt().clamp(min=MIN_SIGMA)
         mu, raw_sigma = mlp_forward(self.g, feature_sum).float().chunk(2, dim=-1)
         sigma = F.softplus(raw_sigma) + MIN_SIGMA
         empty = count <= 0

@@ -9,7 +9,7 @@ from torch import nn
 
 from sb3_elue.common.networks import BottleneckReduction, network_archs
 from sb3_elue.common.policies import MetaPolicy
-from sb3_elue.elue.belief import BeliefState, SetEncoder, update_belief_state
+from sb3_elue.elue.belief import BeliefState, EncoderAggregation, SetEncoder, update_belief_state
 from sb3_elue.elue.embedding import EmbeddingModel
 from sb3_elue.envs.meta_env import OBSERVATION_KEY
 
@@ -39,6 +39,9 @@ class BeliefPolicy(MetaPolicy):
     :param representation_dim: output size of the encoder's f
     :param encoder_arch: hidden layers of the encoder, dict with keys ``f`` and ``g``
     :param decoder_arch: hidden layers of each decoder
+    :param encoder_aggregation: how the encoder pools a context: ``"deepset"``, g(sum f(c)) (the paper), or
+        ``"product"``, a product of one Gaussian factor per transition (PEARL's form; its mean settles as the context
+        grows; ``representation_dim`` and ``encoder_arch["g"]`` are then unused)
     :param bottleneck_layer: the bottleneck follows this many hidden layers of pi, Q and V
     :param bottleneck_dim: size of w (None: the width of the layer it follows)
     :param bottleneck_reduction: log p(w) in the losses summed (``"sum"``) or averaged (``"mean"``) over w's dimensions
@@ -59,6 +62,7 @@ class BeliefPolicy(MetaPolicy):
         "representation_dim",
         "encoder_arch",
         "decoder_arch",
+        "encoder_aggregation",
         "bottleneck_layer",
         "bottleneck_dim",
         "bottleneck_reduction",
@@ -80,6 +84,7 @@ class BeliefPolicy(MetaPolicy):
         representation_dim: int = 32,
         encoder_arch: dict[str, list[int]] | None = None,
         decoder_arch: list[int] | None = None,
+        encoder_aggregation: EncoderAggregation = "deepset",
         bottleneck_layer: int = 2,
         bottleneck_dim: int | None = 64,
         bottleneck_reduction: BottleneckReduction = "sum",
@@ -100,6 +105,7 @@ class BeliefPolicy(MetaPolicy):
         self.representation_dim = representation_dim
         self.encoder_arch = encoder_arch or {"f": [300], "g": [300]}
         self.decoder_arch = decoder_arch or [300, 300]
+        self.encoder_aggregation = encoder_aggregation
         self.bottleneck_layer = bottleneck_layer
         self.bottleneck_dim = bottleneck_dim
         self.bottleneck_reduction = bottleneck_reduction
@@ -119,6 +125,7 @@ class BeliefPolicy(MetaPolicy):
                 f_arch=self.encoder_arch.get("f"),
                 g_arch=self.encoder_arch.get("g"),
                 activation_fn=activation_fn,
+                aggregation=encoder_aggregation,
             )
             self.embedding = EmbeddingModel(self.obs_dim, self.action_dim, encoder, self.decoder_arch, activation_fn)
             self.belief_dim = encoder.belief_dim

@@ -4,11 +4,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
-from torch.nn import functional as F
 
+from sb3_elue.common.gaussian_product import factor_natural_parameters, product_posterior
 from sb3_elue.envs.meta_env import NEW_TASK_KEY, TRANSITION_KEY
-
-MIN_VARIANCE = 1e-7  # as PEARL's _product_of_gaussians: keeps each factor's precision finite
 
 # Running sums per env: precisions sum_i 1/sigma_i^2, precision-weighted means sum_i mu_i/sigma_i^2 [n, latent],
 # the number of transitions [n, 1] and the z held within the episode [n, latent].
@@ -43,9 +41,7 @@ class ProductOfGaussiansEncoder(nn.Module):
         :param transitions: transitions on the last axis [..., transition_dim]
         :return: two tensors [..., latent_dim]
         """
-        mu, raw_variance = self.net(transitions).chunk(2, dim=-1)
-        precision = 1.0 / F.softplus(raw_variance).clamp(min=MIN_VARIANCE)
-        return precision, precision * mu
+        return factor_natural_parameters(*self.net(transitions).chunk(2, dim=-1))
 
     def posterior(self, precision_sum: th.Tensor, weighted_sum: th.Tensor, count: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """
@@ -55,10 +51,7 @@ class ProductOfGaussiansEncoder(nn.Module):
         :param weighted_sum: sum of the factors' precision-weighted means [..., latent_dim]
         :param count: number of transitions in the context [..., 1]
         """
-        empty = count <= 0
-        safe_precision = th.where(empty, th.ones_like(precision_sum), precision_sum)
-        variance = 1.0 / safe_precision
-        return th.where(empty, th.zeros_like(weighted_sum), weighted_sum * variance), variance
+        return product_posterior(precision_sum, weighted_sum, count)
 
     def context_posterior(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """

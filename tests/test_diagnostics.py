@@ -11,7 +11,7 @@ import torch as th
 from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
-from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
+from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics, belief_drift, belief_probe
 from sb3_elue.elue.embedding import embedding_loss
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,6 +48,24 @@ def load_cli():
 @pytest.fixture(scope="module")
 def model() -> ELUE:
     return collected_model(400)
+
+
+def test_belief_drift_is_the_move_of_mu_in_units_of_the_spread_between_tasks(model):
+    probe = belief_probe(model, seed=0)
+    assert belief_drift(model, probe) == 0.0
+    mu_bias = model.embedding.encoder.g[-1].bias  # g's last layer: mu is the first latent_dim outputs
+    shift = th.zeros_like(mu_bias)
+    shift[: model.embedding.encoder.latent_dim] = 0.3
+    with th.no_grad():
+        mu_bias += shift
+    try:
+        mu = probe.mu.reshape(probe.n_tasks, -1, probe.mu.shape[-1])
+        between = float(mu.mean(dim=1).var(dim=0).sum()) ** 0.5  # unchanged by a common shift of every mu
+        expected = 0.3 * model.embedding.encoder.latent_dim**0.5 / between
+        assert belief_drift(model, probe) == pytest.approx(expected, rel=1e-4)
+    finally:
+        with th.no_grad():
+            mu_bias -= shift
 
 
 def test_keys_finite_and_consistent(model):
@@ -239,5 +257,6 @@ def test_training_logs_the_diagnostics_and_is_unchanged_by_them():
         runs[interval] = parameters(model)
         model.train(20, TINY["batch_size"])
         logged = {key for key in model.logger.name_to_value if key.startswith("train/belief_")}
-        assert logged == (set() if interval is None else {f"train/belief_{name}" for name in BELIEF_METRICS})
+        expected = {f"train/belief_{name}" for name in (*BELIEF_METRICS, "drift")}  # drift: from the 2nd interval on
+        assert logged == (set() if interval is None else expected)
     assert th.equal(runs[None], runs[20])

@@ -79,6 +79,37 @@ def test_sliding_window_belief_is_the_encoder_on_the_last_transitions(tiny_elue)
     assert longest > 2 * window and 0 < len(seen) < window  # wrapped, then reset by the new task
 
 
+def test_product_aggregation_is_the_product_of_the_transitions_gaussian_factors(tiny_elue, tmp_path):
+    """encoder_aggregation='product': the online belief is the product of f's per-transition Gaussians, and saves."""
+    model = tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "encoder_aggregation": "product"})
+    encoder = model.policy.encoder
+    assert encoder.g is None and encoder.representation_dim == 2 * encoder.latent_dim
+    vec = make_meta_vec_env(ENV_ID, n_envs=1, seed=0)
+    obs, state, seen = vec.reset(), None, []
+    for _ in range(6):
+        action, state = model.predict(obs, state=state)
+        if obs[NEW_TASK_KEY][0, 0] < 0.5:
+            seen.append(th.as_tensor(obs[TRANSITION_KEY][0]))
+        obs, *_ = vec.step(action)
+    with th.no_grad():
+        mean, raw_variance = model.policy.encoder.f(th.stack(seen)).chunk(2, dim=-1)
+        precision = 1.0 / th.nn.functional.softplus(raw_variance)
+        expected_sigma = precision.sum(0).rsqrt()
+        expected_mu = (precision * mean).sum(0) / precision.sum(0)
+        mu, sigma = encoder.posterior(th.as_tensor(state[0]), th.as_tensor(state[1]))
+    np.testing.assert_allclose(mu[0].numpy(), expected_mu.numpy(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(sigma[0].numpy(), expected_sigma.numpy(), rtol=1e-4, atol=1e-6)
+    with th.no_grad():
+        prior = encoder.belief(th.zeros(1, encoder.representation_dim), th.zeros(1, 1))
+    assert prior.tolist() == [[0.0] * encoder.latent_dim + [1.0] * encoder.latent_dim]
+    model.learn(200)
+    model.save(tmp_path / "product")
+    loaded = ELUE.load(tmp_path / "product", env=vec)
+    assert loaded.policy.encoder_aggregation == "product" and loaded.policy.encoder.g is None
+    with pytest.raises(ValueError, match="encoder_aggregation must be one of"):
+        tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "encoder_aggregation": "mean"})
+
+
 def test_evaluate_policy_belief_reaches_the_online_limit(tiny_elue):
     """SB3's evaluate_policy carries the state (the contract), so the belief fills up to the policy's limit."""
     model = tiny_elue()

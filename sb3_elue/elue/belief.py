@@ -83,7 +83,8 @@ class SetEncoder(nn.Module):
         :param count: number of transitions in the context [..., 1]
         """
         if self.g is None:
-            mu, variance = product_posterior(*feature_sum.chunk(2, dim=-1), count)
+            precision_sum, weighted_sum = feature_sum.chunk(2, dim=-1)
+            mu, variance = product_posterior(precision_sum, weighted_sum, count)
             return mu, variance.sqrt().clamp(min=MIN_SIGMA)
         mu, raw_sigma = mlp_forward(self.g, feature_sum).float().chunk(2, dim=-1)
         sigma = F.softplus(raw_sigma) + MIN_SIGMA

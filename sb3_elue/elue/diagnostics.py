@@ -8,9 +8,13 @@ are (``sigma``), how much mu moves between contexts of one task (``mu_within_std
 (``sigma_over_within``), and how well mu separates tasks (``between_within_ratio``). Then the decoders score fresh
 transitions of each task given z from the task's own context, from another task's context, and z = 0 (the prior
 mean): what the belief buys in predicting rewards and next states, and whether a wrong belief hurts.
+
+During training, one more number needs two calls: ``belief_drift``, how far the belief of fixed contexts has moved
+since a :class:`BeliefProbe` of them was taken (pi, Q and V learn a map from beliefs to actions and values; where
+that map's input moves as fast as they learn, they chase it).
 """
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch as th
@@ -40,6 +44,43 @@ BELIEF_METRICS = (
     "state_gain",
     "state_other_gap",
 )
+
+
+class BeliefProbe(NamedTuple):
+    """Fixed contexts of a few tasks and the posterior means the encoder gave them, for :func:`belief_drift` later."""
+
+    context: th.Tensor  # [tasks * contexts, k, transition_dim], task-major
+    n_tasks: int
+    mu: th.Tensor  # [tasks * contexts, latent_dim]
+
+
+def belief_probe(model: "ELUE", n_tasks: int = 8, n_contexts: int = 4, seed: int | None = None) -> BeliefProbe:
+    """``n_contexts`` buffer contexts of ``max_context`` transitions for each of up to ``n_tasks`` tasks, and their mu now."""
+    embedding: EmbeddingModel | None = getattr(model, "embedding", None)
+    k = int(model.max_context)
+    tasks = _check_arguments(embedding, model.replay_buffer, n_tasks, n_contexts, k, 1)
+    assert embedding is not None
+    context, _ = _draw(model.replay_buffer, np.repeat(tasks, n_contexts), k, 1, seed, "buffer")
+    return BeliefProbe(context, len(tasks), _posterior_mean(embedding, context))
+
+
+def belief_drift(model: "ELUE", probe: BeliefProbe) -> float:
+    """
+    How far the encoder's mu of the probe's contexts has moved since the probe was taken, in units of the spread of
+    mu between tasks now: mean over contexts of ||mu_now - mu_then|| over sqrt(sum over latent dimensions of the
+    variance across tasks of each task's mean mu). 0: the belief's meaning is where it was; about 1 or more: a task's
+    belief has moved as far as tasks lie apart, and what pi and Q learnt of it then no longer applies.
+    """
+    assert model.embedding is not None
+    mu = _posterior_mean(model.embedding, probe.context)
+    between = float(mu.reshape(probe.n_tasks, -1, mu.shape[-1]).mean(dim=1).var(dim=0).sum()) ** 0.5
+    return _ratio(float((mu - probe.mu).norm(dim=-1).mean()), between)
+
+
+def _posterior_mean(embedding: EmbeddingModel, context: th.Tensor) -> th.Tensor:
+    with th.no_grad():
+        mask = th.ones(context.shape[0], context.shape[1], 1, device=context.device)
+        return embedding.encoder.posterior(*embedding.encoder.context_sum(context, mask))[0]
 
 
 def _spread_tasks(tasks: np.ndarray, n_tasks: int) -> np.ndarray:

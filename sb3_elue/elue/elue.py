@@ -18,7 +18,7 @@ from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocas
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
-from sb3_elue.elue.diagnostics import belief_diagnostics
+from sb3_elue.elue.diagnostics import BeliefProbe, belief_diagnostics, belief_drift, belief_probe
 from sb3_elue.elue.embedding import (
     EmbeddingModel,
     EmbeddingReduction,
@@ -135,7 +135,8 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
     :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
         norm (None: no clipping)
     :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``
-        every this many RL gradient steps (None: never); they draw from their own seed, so a run is the same with or
+        every this many RL gradient steps (None: never), and ``train/belief_drift``, how far the belief of the last
+        interval's probe contexts has moved since; they draw from their own seed, so a run is the same with or
         without them
     :param autocast: mixed precision of the RL updates: None (fp32, the default) or ``"bf16"``: the matmuls of pi,
         Q, V, the target V and of the encoder on the beliefs' contexts in bfloat16 under ``torch.autocast``, with fp32
@@ -268,6 +269,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
         self.target_action_entropy = 0.0
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
+        self._belief_probe: BeliefProbe | None = None  # the contexts train/belief_drift follows, from the last interval
         self.autocast = autocast
         self.compile_update = compile_update
         self.initial_actions = initial_actions
@@ -351,7 +353,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
         self.embedding = self.policy.embedding
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "embedding"]
+        return [*super()._excluded_save_params(), "embedding", "_belief_probe"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, tensors = super()._get_torch_save_params()
@@ -511,6 +513,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
             return
         for key, value in belief_diagnostics(self, seed=self._n_updates).items():
             self.logger.record(f"train/belief_{key}", value)
+        if self._belief_probe is not None:
+            self.logger.record("train/belief_drift", belief_drift(self, self._belief_probe))
+        self._belief_probe = belief_probe(self, seed=self._n_updates)
 
     # ------------------------------------------------------------- meta-test
     def _check_adaptable(self) -> None:

@@ -2,7 +2,7 @@
 
     python benchmarks/belief_diagnostics.py --model M.zip --env sb3_elue/PointGoal-v0 [--env-kwargs JSON]
         [--steps N] [--seed S] [--tasks T] [--contexts C] [--context-size K] [--context-source buffer|trajectory|window]
-        [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--returns T] [--json OUT]
+        [--replay-buffer PATH] [--refit-steps N [--refit-kwargs JSON]] [--returns T] [--task-decoding] [--json OUT]
 
 The model is loaded with an env of its family (train split). Its replay buffer is not in the .zip: it is either
 loaded (``--replay-buffer``, a file written by ``model.save_replay_buffer``) or filled by running the model's own
@@ -21,6 +21,11 @@ train tasks with data, with four beliefs: the online one (built in the episode, 
 belief of a uniform buffer context of ``max_context`` transitions of the task (the one the diagnostics score), and
 that of another task's context, all with the model as saved (before any refit). Own context far above the other
 task's: the policy uses the belief; online far below own context: the in-trial belief is the weak link.
+
+``--task-decoding`` asks whether the belief names the task as a function pi can carry to unseen tasks, or only as a
+label of each training task (``sb3_elue.elue.diagnostics.task_decoding``): on every task with data, ``--contexts``
+buffer contexts are encoded and each task's vector (the Oracle's) is predicted from mu by a regression fitted on the
+other tasks. Families without a task vector cannot be asked.
 """
 
 import argparse
@@ -33,11 +38,13 @@ import numpy as np
 import torch as th
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.baselines.oracle import task_vector
 from sb3_elue.common.evaluation import TrialRunner, meta_test_trials, prior_observation
 from sb3_elue.common.train_logs import new_train_logs
 from sb3_elue.elue.adaptation import fixed_belief_policy
-from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics
+from sb3_elue.elue.diagnostics import BELIEF_METRICS, TASK_DECODING_METRICS, belief_diagnostics, task_decoding
 from sb3_elue.elue.options import CONTEXT_SOURCES, check_context_arguments, check_embedding_arguments
+from sb3_elue.envs.vec_env import unwrap_meta_env
 
 DEFAULT_STEPS = 2000
 
@@ -124,6 +131,36 @@ def policy_returns(model: ELUE, env: Any, n_tasks: int, seed: int) -> dict[str, 
     return returns
 
 
+def task_vectors(env: Any, task_ids: np.ndarray) -> np.ndarray:
+    """The Oracle's vector of each task id [tasks, task_dim], read by starting a trial of each on ``env``."""
+    meta = unwrap_meta_env(env.envs[0])
+    vector = task_vector(meta)
+    position = {task_id: i for i, task_id in enumerate(meta.task_ids)}
+    vectors = []
+    for task_id in task_ids:
+        meta.reset(options={"task": position[int(task_id)]})
+        vectors.append(np.asarray(vector.fn(meta), dtype=np.float64).reshape(-1))
+    return np.stack(vectors)
+
+
+def task_decoding_metrics(model: ELUE, env: Any, n_contexts: int, seed: int) -> dict[str, float]:
+    """:func:`task_decoding` on every task with data: ``n_contexts`` buffer contexts of ``max_context`` each."""
+    assert model.embedding is not None
+    stored = model.replay_buffer.task_ids()
+    vectors = task_vectors(env, stored)
+    encoder, k = model.embedding.encoder, model.max_context
+    saved_rng = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        contexts = [model.replay_buffer.sample_tasks(stored, k).transitions() for _ in range(n_contexts)]
+    finally:
+        np.random.set_state(saved_rng)
+    with th.no_grad():
+        mask = th.ones(len(stored), k, 1, device=contexts[0].device)
+        mu = th.stack([encoder.posterior(*encoder.context_sum(context, mask))[0] for context in contexts], dim=1)
+    return task_decoding(mu.cpu().numpy().astype(np.float64), vectors)
+
+
 def parameter_snapshot(model: ELUE) -> dict[str, th.Tensor]:
     return {name: tensor.detach().clone() for name, tensor in model.policy.state_dict().items()}
 
@@ -154,6 +191,30 @@ def format_table(metrics: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def print_results(
+    args: argparse.Namespace,
+    metrics: dict[str, float],
+    refitted: dict[str, float] | None,
+    decoding: dict[str, float] | None,
+    returns: dict[str, list[float]] | None,
+    n_tasks: int,
+) -> None:
+    """The metrics' table, then whichever of the refit, the task decoding and the returns were asked for."""
+    print(format_table(metrics))
+    if refitted is not None:
+        options = args.refit_kwargs or "the model's own options"
+        print(f"\nafter {args.refit_steps} embedding steps alone with {options}:")
+        print(format_table(refitted))
+    if decoding is not None:
+        print(f"\nthe task vector from mu, {n_tasks} tasks, each held out in turn (0: a smooth function of mu):")
+        for name in TASK_DECODING_METRICS:
+            print(f"{name:<28} {decoding[name]:>8.3f}")
+    if returns is not None:
+        print(f"\nepisode return on {len(returns['online'])} train tasks, mean over tasks, by the belief the policy acts on:")
+        for name, values in returns.items():
+            print(f"{name:<22} {np.mean(values):>10.2f}")
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", required=True, help="saved ELUE model (.zip)")
@@ -181,6 +242,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     parser.add_argument(
         "--returns", type=int, default=0, help="score the policy on this many train tasks with four beliefs (see above)"
+    )
+    parser.add_argument(
+        "--task-decoding", action="store_true", help="how well the task vector is predicted from mu on unseen tasks"
     )
     parser.add_argument("--device", default="cpu", help="torch device")
     parser.add_argument("--json", default=None, help="also write the metrics and the settings to this JSON file")
@@ -210,6 +274,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
     elapsed_ms = 1000 * (time.perf_counter() - start)
     # returns before any refit: the policy was trained on the saved encoder's beliefs
     returns = policy_returns(model, env, args.returns, args.seed) if args.returns > 0 else None
+    decoding = task_decoding_metrics(model, env, args.contexts, args.seed) if args.task_decoding else None
     refitted = None
     if args.refit_steps > 0:
         refit_embedding(model, args.refit_steps, args.refit_kwargs)
@@ -229,15 +294,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         f"without task information between_within_ratio is ~1/contexts = {1 / args.contexts:.3f}; "
         f"log(tasks with data) = {math.log(len(tasks)):.2f} nats"
     )
-    print(format_table(metrics))
-    if refitted is not None:
-        options = args.refit_kwargs or "the model's own options"
-        print(f"\nafter {args.refit_steps} embedding steps alone with {options}:")
-        print(format_table(refitted))
-    if returns is not None:
-        print(f"\nepisode return on {len(returns['online'])} train tasks, mean over tasks, by the belief the policy acts on:")
-        for name, values in returns.items():
-            print(f"{name:<22} {np.mean(values):>10.2f}")
+    print_results(args, metrics, refitted, decoding, returns, len(tasks))
 
     if args.json is not None:
         report: dict[str, Any] = {
@@ -261,6 +318,8 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
             report.update(refit_steps=args.refit_steps, refit_kwargs=args.refit_kwargs, refitted=json_metrics(refitted))
         if returns is not None:
             report["returns"] = returns
+        if decoding is not None:
+            report["task_decoding"] = json_metrics(decoding)
         with open(args.json, "w") as file:
             json.dump(report, file, indent=1)
         print(f"wrote {args.json}")

@@ -11,8 +11,16 @@ import torch as th
 from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
-from sb3_elue.elue.diagnostics import BELIEF_METRICS, belief_diagnostics, belief_drift, belief_probe
+from sb3_elue.elue.diagnostics import (
+    BELIEF_METRICS,
+    TASK_DECODING_METRICS,
+    belief_diagnostics,
+    belief_drift,
+    belief_probe,
+    task_decoding,
+)
 from sb3_elue.elue.embedding import embedding_loss
+from sb3_elue.envs.vec_env import unwrap_meta_env
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,6 +74,20 @@ def test_belief_drift_is_the_move_of_mu_in_units_of_the_spread_between_tasks(mod
     finally:
         with th.no_grad():
             mu_bias -= shift
+
+
+def test_task_decoding_tells_a_smooth_code_of_the_task_from_labels():
+    """mu a smooth function of the goal decodes on held-out tasks; the same mus assigned to shuffled tasks do not."""
+    rng = np.random.default_rng(0)
+    angles = np.sort(rng.uniform(0, np.pi, 30))
+    goals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    smooth = np.tanh(goals @ rng.normal(size=(2, 5)))[:, None, :] + 0.01 * rng.normal(size=(30, 4, 5))
+    labels = smooth[rng.permutation(30)]  # each task still has its own, separated mu, but neighbours are scattered
+    good, bad = task_decoding(smooth, goals), task_decoding(labels, goals)
+    assert good["task_decoding_error"] < 0.1 and good["nearest_task_distance_ratio"] < 1.5, good
+    assert bad["task_decoding_error"] > 0.8 and bad["nearest_task_distance_ratio"] > 5, bad
+    with pytest.raises(ValueError, match="at least 3 tasks"):
+        task_decoding(smooth[:2], goals[:2])
 
 
 def test_keys_finite_and_consistent(model):
@@ -220,10 +242,18 @@ def test_cli_returns_score_the_policy_with_four_beliefs(tmp_path):
     model.save(tmp_path / "model")
     out = tmp_path / "report.json"
     args = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--tasks", "4", "--contexts", "4", "--steps", "200"]
-    cli.main([*args, "--returns", "3", "--json", str(out)])
-    returns = json.loads(out.read_text())["returns"]
+    cli.main([*args, "--returns", "3", "--task-decoding", "--json", str(out)])
+    report = json.loads(out.read_text())
+    returns = report["returns"]
     assert list(returns) == list(cli.RETURN_BELIEFS) and all(len(values) == 3 for values in returns.values())
     assert all(math.isfinite(value) for values in returns.values() for value in values)
+    assert sorted(report["task_decoding"]) == sorted(TASK_DECODING_METRICS)
+    assert all(math.isfinite(value) for value in report["task_decoding"].values())
+    # the vectors are the tasks' own goals (PointGoal's tasks are its goals)
+    env = make_meta_vec_env(ENV_ID, seed=0)
+    meta = unwrap_meta_env(env.envs[0])
+    ids = np.asarray(meta.task_ids[:3])
+    np.testing.assert_allclose(cli.task_vectors(env, ids), np.asarray(meta.tasks[:3], dtype=np.float64), rtol=1e-6)
 
 
 def test_fixed_belief_policy_acts_on_the_belief_it_is_given(model):

@@ -77,6 +77,60 @@ def belief_drift(model: "ELUE", probe: BeliefProbe) -> float:
     return _ratio(float((mu - probe.mu).norm(dim=-1).mean()), between)
 
 
+TASK_DECODING_METRICS = ("task_decoding_error", "nearest_task_distance_ratio")
+
+
+def task_decoding(mu: np.ndarray, task_vectors: np.ndarray, ridge: float = 1e-3) -> dict[str, float]:
+    """
+    Does mu name the task in a form a policy can read, i.e. one that carries over to a task it has not seen? The
+    between/within ratio only says that tasks are told apart; a belief can separate the training tasks as labels
+    do and still place neighbouring tasks far apart, which leaves pi a lookup table where it needs a function.
+
+    - ``task_decoding_error``: each task's vector predicted from its contexts' mu by a quadratic ridge regression
+      fitted on the other tasks (leave one task out), mean error norm over the error of predicting the other tasks'
+      mean vector: 0 the task is a smooth function of mu, about 1 or more nothing carries over;
+    - ``nearest_task_distance_ratio``: the task-vector distance from each task to the task whose mean mu is nearest,
+      over the distance to its nearest task vector (mean over tasks): 1 neighbours in mu are neighbours in the task.
+
+    :param mu: posterior means [tasks, contexts, latent_dim]
+    :param task_vectors: each task's vector [tasks, task_dim] (the Oracle's, ``sb3_elue.baselines.oracle.task_vector``)
+    :param ridge: L2 weight of the regression (on standardised features)
+    """
+    n_tasks, n_contexts, _ = mu.shape
+    if n_tasks < 3:
+        raise ValueError(f"task_decoding needs at least 3 tasks (one held out, two to fit), got {n_tasks}.")
+    features = _quadratic_features(mu.reshape(n_tasks * n_contexts, -1))
+    targets = np.repeat(task_vectors, n_contexts, axis=0)
+    task_of_row = np.repeat(np.arange(n_tasks), n_contexts)
+    errors, baseline = [], []
+    for task in range(n_tasks):
+        fit, held = task_of_row != task, task_of_row == task
+        x, y = features[fit], targets[fit]
+        scale = x.std(axis=0) + 1e-8
+        offset = x.mean(axis=0)
+        xs = (x - offset) / scale
+        weights = np.linalg.solve(xs.T @ xs + ridge * len(xs) * np.eye(xs.shape[1]), xs.T @ (y - y.mean(axis=0)))
+        predicted = ((features[held] - offset) / scale) @ weights + y.mean(axis=0)
+        errors.append(np.linalg.norm(predicted - targets[held], axis=-1).mean())
+        baseline.append(np.linalg.norm(y.mean(axis=0) - task_vectors[task]))
+    mean_mu = mu.mean(axis=1)
+    mu_distance = np.linalg.norm(mean_mu[:, None] - mean_mu[None], axis=-1)
+    task_distance = np.linalg.norm(task_vectors[:, None] - task_vectors[None], axis=-1)
+    np.fill_diagonal(mu_distance, np.inf)
+    np.fill_diagonal(task_distance, np.inf)
+    nearest_in_mu = task_distance[np.arange(n_tasks), mu_distance.argmin(axis=1)]
+    return {
+        "task_decoding_error": _ratio(float(np.mean(errors)), float(np.mean(baseline))),
+        "nearest_task_distance_ratio": _ratio(float(nearest_in_mu.mean()), float(task_distance.min(axis=1).mean())),
+    }
+
+
+def _quadratic_features(x: np.ndarray) -> np.ndarray:
+    """x, its squares and pairwise products."""
+    rows, cols = np.triu_indices(x.shape[1])
+    return np.concatenate([x, x[:, rows] * x[:, cols]], axis=1)
+
+
 def _posterior_mean(embedding: EmbeddingModel, context: th.Tensor) -> th.Tensor:
     with th.no_grad():
         mask = th.ones(context.shape[0], context.shape[1], 1, device=context.device)

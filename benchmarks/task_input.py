@@ -84,17 +84,26 @@ class TaskAsBeliefELUE(ELUE):
         return per_transition, per_transition
 
 
-def build(agent: str, seed: int, elue_kwargs: dict[str, Any] | None = None) -> tuple[ELUE, Any, Any]:
-    """The model, its training env and its eval env (held-out tasks); ``elue_kwargs`` override the belief agent's."""
+def build(
+    agent: str, seed: int, elue_kwargs: dict[str, Any] | None = None, env_kwargs: dict[str, Any] | None = None
+) -> tuple[ELUE, Any, Any]:
+    """
+    The model, its training env and its eval env (held-out tasks); ``elue_kwargs`` override the belief agent's,
+    ``env_kwargs`` go to both envs (e.g. ``num_train_tasks``: the held-out tasks are drawn after the train tasks, so
+    another train split also draws other held-out goals).
+    """
     hyperparams = dict(POINT_GOAL_HYPERPARAMS)
+    env_kwargs = env_kwargs or {}
     if agent == "task_in_state":
 
         def factory(**kwargs: Any) -> gym.Env:
             return TaskInState(gym.make(ENV_ID, **kwargs).unwrapped)
 
-        env, eval_env = make_meta_vec_env(factory, seed=seed), make_meta_vec_env(factory, split="test", seed=0)
+        env = make_meta_vec_env(factory, seed=seed, **env_kwargs)
+        eval_env = make_meta_vec_env(factory, split="test", seed=0, **env_kwargs)
         return ELUE("BeliefPolicy", env, seed=seed, **hyperparams, use_embedding=False), env, eval_env
-    env, eval_env = make_meta_vec_env(ENV_ID, seed=seed), make_meta_vec_env(ENV_ID, split="test", seed=0)
+    env = make_meta_vec_env(ENV_ID, seed=seed, **env_kwargs)
+    eval_env = make_meta_vec_env(ENV_ID, split="test", seed=0, **env_kwargs)
     if agent == "belief":
         return ELUE("BeliefPolicy", env, seed=seed, **{**hyperparams, **(elue_kwargs or {})}), env, eval_env
     task_dim = task_vector(unwrap_meta_env(env.envs[0])).dim
@@ -104,9 +113,17 @@ def build(agent: str, seed: int, elue_kwargs: dict[str, Any] | None = None) -> t
     return TaskAsBeliefELUE(TaskAsBeliefPolicy, env, seed=seed, **hyperparams), env, eval_env
 
 
-def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int, elue_kwargs: dict[str, Any]) -> None:
+def run(
+    agent: str,
+    seed: int,
+    steps: int,
+    eval_every: int,
+    eval_tasks: int,
+    elue_kwargs: dict[str, Any],
+    env_kwargs: dict[str, Any],
+) -> None:
     th.set_num_threads(1)
-    model, env, eval_env = build(agent, seed, elue_kwargs)
+    model, env, eval_env = build(agent, seed, elue_kwargs, env_kwargs)
     while model.num_timesteps < steps:
         if isinstance(model, TaskAsBeliefELUE):
             model.set_task_source(unwrap_meta_env(env.envs[0]))
@@ -117,6 +134,8 @@ def run(agent: str, seed: int, steps: int, eval_every: int, eval_tasks: int, elu
         point = {"agent": agent, "seed": seed, "steps": model.num_timesteps, "mean": scores.mean.round(3).tolist()}
         if agent == "belief" and elue_kwargs:
             point["elue_kwargs"] = elue_kwargs
+        if env_kwargs:
+            point["env_kwargs"] = env_kwargs
         print(json.dumps({**point, "success_rate": scores.success_rate.round(3).tolist()}), flush=True)
 
 
@@ -128,10 +147,13 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=2_500)
     parser.add_argument("--eval-tasks", type=int, default=24)
     parser.add_argument("--elue-kwargs", type=json.loads, default={}, help="JSON dict of the belief agent's ELUE arguments")
+    parser.add_argument(
+        "--env-kwargs", type=json.loads, default={}, help='JSON dict of the envs\' arguments, e.g. {"num_train_tasks": 200}'
+    )
     args = parser.parse_args()
     for agent in args.agents:
         for seed in args.seeds:
-            run(agent, seed, args.steps, args.eval_every, args.eval_tasks, args.elue_kwargs)
+            run(agent, seed, args.steps, args.eval_every, args.eval_tasks, args.elue_kwargs, args.env_kwargs)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ held-out tasks and seeded trials) every ``--eval-every`` steps; one JSON line pe
 
 import argparse
 import json
+import os
 from typing import Any
 
 import gymnasium as gym
@@ -121,6 +122,7 @@ def run(
     eval_tasks: int,
     elue_kwargs: dict[str, Any],
     env_kwargs: dict[str, Any],
+    save_dir: str | None = None,
 ) -> None:
     th.set_num_threads(1)
     model, env, eval_env = build(agent, seed, elue_kwargs, env_kwargs)
@@ -137,6 +139,8 @@ def run(
         if env_kwargs:
             point["env_kwargs"] = env_kwargs
         print(json.dumps({**point, "success_rate": scores.success_rate.round(3).tolist()}), flush=True)
+    if save_dir is not None:
+        model.save(os.path.join(save_dir, f"{agent}_seed{seed}"))
 
 
 def main() -> None:
@@ -150,10 +154,11 @@ def main() -> None:
     parser.add_argument(
         "--env-kwargs", type=json.loads, default={}, help='JSON dict of the envs\' arguments, e.g. {"num_train_tasks": 200}'
     )
+    parser.add_argument("--save-models", default=None, help="folder for each run's final model, AGENT_seedS.zip")
     args = parser.parse_args()
     for agent in args.agents:
         for seed in args.seeds:
-            run(agent, seed, args.steps, args.eval_every, args.eval_tasks, args.elue_kwargs, args.env_kwargs)
+            run(agent, seed, args.steps, args.eval_every, args.eval_tasks, args.elue_kwargs, args.env_kwargs, args.save_models)
 
 
 if __name__ == "__main__":

@@ -164,6 +164,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
     adaptation_modes: ClassVar[dict[str, AdaptationMode]] = ELUE_ADAPTATION_MODES
     default_adaptation_mode: ClassVar[str] = "belgrad"
     policy: BeliefPolicy
+    _belief_probe: BeliefProbe | None = None  # the contexts train/belief_drift follows, from the last interval
     actor: BeliefActor
     critic: BeliefCritic
     embedding: EmbeddingModel | None
@@ -269,7 +270,6 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
         self.target_action_entropy = 0.0
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
-        self._belief_probe: BeliefProbe | None = None  # the contexts train/belief_drift follows, from the last interval
         self.autocast = autocast
         self.compile_update = compile_update
         self.initial_actions = initial_actions

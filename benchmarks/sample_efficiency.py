@@ -21,7 +21,8 @@ afresh), also to a larger ``--steps`` than it was launched with:
 Hyperparameters: on PointGoal the ``*_POINT_GOAL_HYPERPARAMS`` dicts (ELUE's are ``sb3_elue.demo``'s); on other
 envs ELUE, NoEmb and ELUE-SACent use the env's entry of ``zoo_configs/elue.yml`` (its ``default`` when the id is not
 listed), PEARL ``zoo_configs/pearl.yml`` (PEARL's defaults when absent), RL2 and the Oracle their
-``*_DEFAULT_HYPERPARAMS``. Every algorithm trains on the same tasks (``env_kwargs`` of the elue.yml entry).
+``*_DEFAULT_HYPERPARAMS``. Every algorithm trains on the same tasks (``env_kwargs`` of the elue.yml entry, with
+``--env-kwargs`` over them; those also reach the held-out envs).
 """
 
 import argparse
@@ -66,22 +67,29 @@ TEST_SEED_OFFSET = 1000  # eval envs' seeds, away from the training workers' see
 EVAL_SEED = 2000  # reset seed of the first test task's trial (task i: EVAL_SEED + i), the same for every method
 
 
-def task_kwargs(env_id: str) -> dict[str, Any]:
-    """The training tasks every algorithm gets: ELUE's zoo entry's ``env_kwargs`` (e.g. 20 train tasks for ML1)."""
-    return zoo_entry("elue", env_id)[1]
+def task_kwargs(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """
+    The training tasks every algorithm gets: ELUE's zoo entry's ``env_kwargs`` (e.g. 20 train tasks for ML1), then
+    ``--env-kwargs`` over them.
+    """
+    return {**zoo_entry("elue", env_id)[1], **(env_kwargs or {})}
 
 
 def elue_hyperparams(env_id: str) -> dict[str, Any]:
     return dict(POINT_GOAL_HYPERPARAMS) if env_id == POINT_GOAL else zoo_entry("elue", env_id)[0]
 
 
-def build_elue(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
-    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+def build_elue(
+    env_id: str, seed: int, config: str, env_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> BaseAlgorithm:
+    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id, env_kwargs))
     hyperparams = elue_hyperparams(env_id) if config == "zoo" else {}
     return ELUE("BeliefPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
-def build_pearl(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
+def build_pearl(
+    env_id: str, seed: int, config: str, env_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> BaseAlgorithm:
     from sb3_elue import PEARL  # imported here: the other algorithms run without PEARL
 
     if config == "defaults":
@@ -92,17 +100,19 @@ def build_pearl(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAl
         hyperparams = dict(PEARL_POINT_GOAL_HYPERPARAMS)
     else:
         hyperparams = zoo_entry("pearl", env_id)[0]
-    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+    env = make_meta_vec_env(env_id, seed=seed, **task_kwargs(env_id, env_kwargs))
     return PEARL("PEARLPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
-def build_rl2(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
+def build_rl2(
+    env_id: str, seed: int, config: str, env_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> BaseAlgorithm:
     from sb3_contrib import RecurrentPPO
 
     point = env_id == POINT_GOAL
     hyperparams = RL2_POINT_GOAL_HYPERPARAMS if point else RL2_DEFAULT_HYPERPARAMS
     n_envs = RL2_POINT_GOAL_N_ENVS if point else RL2_DEFAULT_N_ENVS
-    env = make_rl2_vec_env(env_id, n_envs=n_envs, seed=seed, **task_kwargs(env_id))
+    env = make_rl2_vec_env(env_id, n_envs=n_envs, seed=seed, **task_kwargs(env_id, env_kwargs))
     return RecurrentPPO("MlpLstmPolicy", env, seed=seed, **{**hyperparams, **overrides})
 
 
@@ -113,22 +123,26 @@ def sac_hyperparams(env_id: str, config: str) -> dict[str, Any]:
     return ORACLE_POINT_GOAL_HYPERPARAMS if env_id in POINT_FAMILIES else ORACLE_DEFAULT_HYPERPARAMS
 
 
-def build_oracle(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
-    env = make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+def build_oracle(
+    env_id: str, seed: int, config: str, env_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> BaseAlgorithm:
+    env = make_oracle_vec_env(env_id, seed=seed, **task_kwargs(env_id, env_kwargs))
     return SAC("MlpPolicy", env, seed=seed, **{**sac_hyperparams(env_id, config), **overrides})
 
 
-def build_state_sac(env_id: str, seed: int, config: str, **overrides: Any) -> BaseAlgorithm:
-    env = make_state_vec_env(env_id, seed=seed, **task_kwargs(env_id))
+def build_state_sac(
+    env_id: str, seed: int, config: str, env_kwargs: dict[str, Any] | None = None, **overrides: Any
+) -> BaseAlgorithm:
+    env = make_state_vec_env(env_id, seed=seed, **task_kwargs(env_id, env_kwargs))
     return SAC("MlpPolicy", env, seed=seed, **{**sac_hyperparams(env_id, config), **overrides})
 
 
 Evaluator = Callable[[Any, Any, int], MetaEvaluation]  # (model, eval env, n_tasks) -> MetaEvaluation
-Builder = Callable[..., BaseAlgorithm]  # (env id, seed, config, **overrides) -> an untrained model
+Builder = Callable[..., BaseAlgorithm]  # (env id, seed, config, env kwargs, **overrides) -> an untrained model
 
 
-def _meta_test_env(env_id: str, seed: int) -> Any:
-    return make_meta_vec_env(env_id, split="test", seed=seed)
+def _meta_test_env(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None) -> Any:
+    return make_meta_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {}))
 
 
 @dataclass(frozen=True)
@@ -138,8 +152,9 @@ class Algo:
 
     :param label: legend and table name
     :param run: the training run it is evaluated on (algorithms with the same run share it)
-    :param build: (env id, seed, config, **overrides) -> an untrained model
-    :param make_eval_env: (env id, seed) -> an env of held-out tasks
+    :param build: (env id, seed, config, env kwargs, **overrides) -> an untrained model
+    :param make_eval_env: (env id, seed, env kwargs) -> an env of held-out tasks (``--env-kwargs`` reach it too: a
+        family that draws its test split after its train split, as PointGoal, draws it from the same train size)
     :param evaluate: (model, eval env, n_tasks) -> MetaEvaluation, the shared protocol
     :param takes_overrides: whether ``--elue-kwargs`` applies (ELUE and its ablations); ``--override`` applies to any run
     """
@@ -147,7 +162,7 @@ class Algo:
     label: str
     run: str
     build: Builder
-    make_eval_env: Callable[[str, int], Any]
+    make_eval_env: Callable[[str, int, dict[str, Any] | None], Any]
     evaluate: Evaluator
     takes_overrides: bool = False
 
@@ -189,21 +204,23 @@ ALGOS: dict[str, Algo] = {
         "RL2",
         "rl2",
         build_rl2,
-        lambda env_id, seed: make_rl2_vec_env(env_id, n_envs=1, split="test", seed=seed),
+        lambda env_id, seed, env_kwargs=None: make_rl2_vec_env(
+            env_id, n_envs=1, split="test", seed=seed, **(env_kwargs or {})
+        ),
         _evaluate_trials,
     ),
     "oracle": Algo(
         "Oracle",
         "oracle",
         build_oracle,
-        lambda env_id, seed: make_oracle_vec_env(env_id, split="test", seed=seed),
+        lambda env_id, seed, env_kwargs=None: make_oracle_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {})),
         _evaluate_trials,
     ),
     "sac": Algo(
         "SAC (state only)",
         "sac",
         build_state_sac,
-        lambda env_id, seed: make_state_vec_env(env_id, split="test", seed=seed),
+        lambda env_id, seed, env_kwargs=None: make_state_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {})),
         _evaluate_trials,
     ),
 }
@@ -225,6 +242,7 @@ class RunSpec:
     out: str | None = None  # folder of the per-run JSON, rewritten after every evaluation
     checkpoints: bool = False  # save the model (and replay buffer) in out/checkpoints after every evaluation
     resume: bool = False  # continue from the latest checkpoint in out/checkpoints, if there is one
+    env_kwargs: dict[str, Any] | None = None  # --env-kwargs: the train and test envs' arguments over the zoo entry's
 
     @property
     def partial_path(self) -> str | None:
@@ -262,7 +280,7 @@ class CurveCallback(BaseCallback):
         super().__init__()
         self.spec = spec
         self.steps = spec.steps
-        self.eval_envs = {name: ALGOS[name].make_eval_env(spec.env_id, seed) for name in spec.algos}
+        self.eval_envs = {name: ALGOS[name].make_eval_env(spec.env_id, seed, spec.env_kwargs) for name in spec.algos}
         self.eval_every = spec.eval_every
         self.eval_tasks = spec.eval_tasks
         self.curves: dict[str, list[dict[str, Any]]] = {name: [] for name in spec.algos}
@@ -287,8 +305,8 @@ class CurveCallback(BaseCallback):
         if path is None or not os.path.exists(path):
             raise FileNotFoundError(f"{path}: a checkpoint without its run's JSON; delete the checkpoint to start afresh.")
         saved = json.loads(Path(path).read_text())
-        for key in ("env_id", "config", "overrides", "eval_every", "eval_tasks"):
-            if saved["spec"][key] != getattr(self.spec, key):
+        for key in ("env_id", "config", "overrides", "eval_every", "eval_tasks", "env_kwargs"):
+            if saved["spec"].get(key) != getattr(self.spec, key):
                 raise ValueError(
                     f"{path} was run with {key}={saved['spec'][key]!r}, this benchmark has {getattr(self.spec, key)!r}: "
                     "resume a run with the arguments it was launched with (only --steps may grow)."
@@ -359,7 +377,7 @@ def load_checkpoint(model: BaseAlgorithm, spec: RunSpec, steps: int) -> BaseAlgo
 def run_training(spec: RunSpec) -> dict:
     """One training run (in a worker process) with its curve per algorithm evaluated on it."""
     th.set_num_threads(1)
-    model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, **(spec.overrides or {}))
+    model = ALGOS[spec.run].build(spec.env_id, spec.seed, spec.config, spec.env_kwargs, **(spec.overrides or {}))
     callback = CurveCallback(spec, spec.seed + TEST_SEED_OFFSET)
     milestones = spec.saved_milestones() if spec.resume else []
     if milestones:
@@ -396,9 +414,9 @@ class RandomAgent:
         return np.stack([self.action_space.sample()]), state
 
 
-def random_reference(env_id: str, eval_tasks: int, seed: int) -> list[float]:
+def random_reference(env_id: str, eval_tasks: int, seed: int, env_kwargs: dict[str, Any] | None = None) -> list[float]:
     """Mean return per episode index of uniform random actions on the held-out tasks."""
-    env = _meta_test_env(env_id, seed)
+    env = _meta_test_env(env_id, seed, env_kwargs)
     return evaluate_meta(RandomAgent(env.action_space, seed), env, eval_tasks, EPISODES_PER_TASK, seed=EVAL_SEED).mean.tolist()
 
 
@@ -480,6 +498,13 @@ def main(argv: list[str] | None = None) -> dict:
         "--elue-kwargs", type=json.loads, default=None, help="JSON dict of ELUE arguments for ELUE and its ablations"
     )
     parser.add_argument(
+        "--env-kwargs",
+        type=json.loads,
+        default=None,
+        help="JSON dict of env arguments for every algorithm's train and test envs, over the zoo entry's (e.g. "
+        "'{\"num_tasks\": 50}' for all of an ML1 split, '{\"num_train_tasks\": 200}' for PointGoal)",
+    )
+    parser.add_argument(
         "--override",
         action="append",
         default=[],
@@ -530,6 +555,7 @@ def main(argv: list[str] | None = None) -> dict:
             args.out,
             checkpoints=args.checkpoints or args.resume,
             resume=args.resume,
+            env_kwargs=args.env_kwargs,
         )
         for run, algos in runs.items()
         for seed in seeds
@@ -548,12 +574,13 @@ def main(argv: list[str] | None = None) -> dict:
         "steps": args.steps,
         "seeds": seeds,
         "config": args.config,
+        "env_kwargs": args.env_kwargs,
         "overrides": overrides,
         "eval_every": eval_every,
         "eval_tasks": args.eval_tasks,
         "episodes_per_task": EPISODES_PER_TASK,
         "wall_seconds": time.perf_counter() - start,
-        "random": random_reference(args.env, args.eval_tasks, TEST_SEED_OFFSET),
+        "random": random_reference(args.env, args.eval_tasks, TEST_SEED_OFFSET, args.env_kwargs),
         "algos": {
             name: {"label": ALGOS[name].label, "runs": [outcome[name] for outcome in outcomes if name in outcome]}
             for name in dict.fromkeys(args.algos)
@@ -607,7 +634,7 @@ def summarise(out: str) -> dict[str, Any]:
         "eval_tasks": first["eval_tasks"],
         "episodes_per_task": EPISODES_PER_TASK,
         "wall_seconds": float("nan"),
-        "random": random_reference(first["env_id"], first["eval_tasks"], TEST_SEED_OFFSET),
+        "random": random_reference(first["env_id"], first["eval_tasks"], TEST_SEED_OFFSET, first.get("env_kwargs")),
         "algos": {name: {"label": ALGOS[name].label, "runs": entries} for name, entries in algos.items()},
     }
     write_results(results, out)

@@ -235,6 +235,28 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
     assert summary["random"] == results["random"]
 
 
+def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
+    """--env-kwargs: every algorithm's train env and its held-out env get them (PointGoal draws its test split after
+    the train split, so both must know the train split's size)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("sample_efficiency", ROOT / "benchmarks" / "sample_efficiency.py")
+    assert spec is not None and spec.loader is not None
+    benchmark = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    try:
+        spec.loader.exec_module(benchmark)
+    finally:
+        sys.path.remove(str(ROOT / "benchmarks"))
+    model = benchmark.ALGOS["noemb"].build(ENV_ID, 0, "zoo", {"num_train_tasks": 7}, learning_starts=10)
+    train_goals = unwrap_meta_env(model.env.envs[0]).tasks
+    assert len(train_goals) == 7
+    test_goals = unwrap_meta_env(benchmark.ALGOS["oracle"].make_eval_env(ENV_ID, 0, {"num_train_tasks": 7}).envs[0]).tasks
+    default_test_goals = unwrap_meta_env(benchmark.ALGOS["elue"].make_eval_env(ENV_ID, 0, None).envs[0]).tasks
+    assert not np.allclose(np.asarray(test_goals[:3]), np.asarray(default_test_goals[:3]))
+    assert not any(np.allclose(goal, train) for goal in test_goals for train in train_goals)
+
+
 def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):
     """--checkpoints keeps the latest model and buffer; --resume goes on from it to a larger --steps, curves kept."""
     benchmark = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--env", ENV_ID, "--algos", "elue"]
@@ -252,6 +274,8 @@ def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):
 
     refused = run("--steps", "300", "--resume", "--override", 'elue={"learning_starts": 60}')
     assert refused.returncode != 0 and "resume a run with the arguments it was launched with" in refused.stderr
+    other_tasks = run("--steps", "300", "--resume", *override, "--env-kwargs", '{"num_train_tasks": 30}')
+    assert other_tasks.returncode != 0 and "env_kwargs" in other_tasks.stderr
 
     resumed = run("--steps", "300", "--resume", *override)
     assert resumed.returncode == 0, resumed.stderr[-3000:]

@@ -56,7 +56,6 @@ class SetEncoder(nn.Module):
         if aggregation not in ENCODER_AGGREGATIONS:
             raise ValueError(f"encoder_aggregation must be one of {ENCODER_AGGREGATIONS}, got {aggregation!r}.")
         self.latent_dim = latent_dim
-        self.aggregation = aggregation
         self.representation_dim = 2 * latent_dim if aggregation == "product" else representation_dim
         self.f = nn.Sequential(*create_mlp(transition_dim, self.representation_dim, f_arch or [300], activation_fn))
         self.g: nn.Sequential | None = None

@@ -148,16 +148,13 @@ def task_decoding_metrics(model: ELUE, env: Any, n_contexts: int, seed: int) -> 
     assert model.embedding is not None
     stored = model.replay_buffer.task_ids()
     vectors = task_vectors(env, stored)
-    encoder, k = model.embedding.encoder, model.max_context
+    latent_dim = model.embedding.encoder.latent_dim
     saved_rng = np.random.get_state()
     np.random.seed(seed)
-    try:
-        contexts = [model.replay_buffer.sample_tasks(stored, k).transitions() for _ in range(n_contexts)]
+    try:  # mu is the first half of a belief
+        mu = th.stack([context_beliefs(model, stored.tolist())[:, :latent_dim] for _ in range(n_contexts)], dim=1)
     finally:
         np.random.set_state(saved_rng)
-    with th.no_grad():
-        mask = th.ones(len(stored), k, 1, device=contexts[0].device)
-        mu = th.stack([encoder.posterior(*encoder.context_sum(context, mask))[0] for context in contexts], dim=1)
     return task_decoding(mu.cpu().numpy().astype(np.float64), vectors)
 
 

@@ -13,7 +13,7 @@ the zoo's PointGoal entry, ``sb3_elue.demo.POINT_GOAL_HYPERPARAMS``), which diff
   bottleneck to the head as the state does.
 
 If the two task agents reach the Oracle's return and ELUE does not, the gap is in what the belief gives the policy,
-not in the RL core or the bottleneck. Every agent is scored by the benchmarks' protocol (``sample_efficiency.py``'s
+not in the RL core or the bottleneck. Every agent is scored by the benchmarks' protocol (``meta_algorithms.py``'s
 held-out tasks and seeded trials) every ``--eval-every`` steps; one JSON line per evaluation on stdout.
 """
 
@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from sample_efficiency import EPISODES_PER_TASK, EVAL_SEED
+from meta_algorithms import EPISODES_PER_TASK, EVAL_SEED
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.baselines.oracle import task_vector

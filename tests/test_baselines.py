@@ -240,7 +240,7 @@ def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
     the train split, so both must know the train split's size)."""
     import importlib.util
 
-    spec = importlib.util.spec_from_file_location("sample_efficiency", ROOT / "benchmarks" / "sample_efficiency.py")
+    spec = importlib.util.spec_from_file_location("meta_algorithms", ROOT / "benchmarks" / "meta_algorithms.py")
     assert spec is not None and spec.loader is not None
     benchmark = importlib.util.module_from_spec(spec)
     sys.path.insert(0, str(ROOT / "benchmarks"))

@@ -4,6 +4,8 @@ beliefs included) agree with fp32 to bf16 tolerance, the embedding step stays fp
 with the option.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 import torch as th
@@ -11,6 +13,7 @@ from test_fused_update import fixed_batch
 from tiny import TINY
 
 from sb3_elue import ELUE
+from sb3_elue.common import precision
 from sb3_elue.common.train_logs import new_train_logs
 
 # bf16 keeps 8 significant bits: its unit roundoff is 2^-8, and a few layers of matmuls compound it
@@ -87,3 +90,24 @@ def test_learns_saves_and_loads_with_the_option(tiny_elue, tmp_path):
 def test_a_bad_value_says_which_are_accepted(tiny_elue, value):
     with pytest.raises(ValueError, match=r"autocast must be None .* \['bf16'\]"):
         tiny_elue(autocast=value)
+
+
+@pytest.mark.parametrize("ratio, warns", [(20.0, True), (0.3, False)])
+def test_warns_where_the_cpu_emulates_bf16(tiny_elue, monkeypatch, tmp_path, ratio, warns):
+    """Where a bf16 matmul is much slower than fp32's (no AVX512-BF16 / AMX), the constructor and load say so."""
+    monkeypatch.setattr(precision, "cpu_matmul_time_ratio", lambda dtype: ratio)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = tiny_elue(autocast="bf16")
+        tiny_elue(autocast=None)
+        model.save(tmp_path / "bf16")
+        ELUE.load(tmp_path / "bf16", env=model.get_env())
+    slow = [w for w in caught if "times as long as in fp32" in str(w.message)]
+    assert len(slow) == (2 if warns else 0)
+    if warns:
+        assert "autocast=None" in str(slow[0].message) and "20 times" in str(slow[0].message)
+
+
+def test_the_cpu_probe_measures_a_positive_ratio():
+    ratio = precision.cpu_matmul_time_ratio(th.bfloat16)
+    assert np.isfinite(ratio) and ratio > 0

@@ -25,6 +25,7 @@ from sb3_elue.common.evaluation import Observation
 from sb3_elue.common.fused_adam import fused_adam_step
 from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_observation_space
 from sb3_elue.common.policies import MetaPolicy
+from sb3_elue.common.precision import AUTOCAST_DTYPES, warn_if_autocast_is_slow
 from sb3_elue.common.save_util import CheckpointMixin
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.envs.meta_env import prior_observation
@@ -54,22 +55,9 @@ def check_initial_actions(initial_actions: str) -> None:
         )
 
 
-# The names of the mixed-precision modes (``autocast``) and the dtype each runs the matmuls in
-AUTOCAST_DTYPES = {"bf16": th.bfloat16}
-
-
 # torch.compile's backend for compile_update: inductor fuses the elementwise work (the tests also run "aot_eager",
 # the same graphs and backward without inductor's minute of code generation)
 COMPILE_BACKEND = "inductor"
-
-
-def check_autocast(autocast: str | None) -> None:
-    """``autocast`` is None (fp32) or a name of ``AUTOCAST_DTYPES``."""
-    if autocast is not None and autocast not in AUTOCAST_DTYPES:
-        raise ValueError(
-            f"autocast must be None (fp32 throughout) or one of {sorted(AUTOCAST_DTYPES)} (the networks' matmuls in "
-            f"that dtype, fp32 weights and losses), got {autocast!r}."
-        )
 
 
 # VecEnv wrappers that change the observation apart from the transition inside it (or the reward apart from the
@@ -215,6 +203,7 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
             check_meta_observation_space(self.observation_space)
         super()._setup_model()
         self._create_aliases()
+        warn_if_autocast_is_slow(self.autocast, self.device)
 
     def _create_aliases(self) -> None:
         self.actor = self.policy.actor

@@ -14,8 +14,9 @@ from sb3_elue.common import losses
 from sb3_elue.common.adaptation import AdaptationMode
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
 from sb3_elue.common.evaluation import Observation
-from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_autocast, check_initial_actions
+from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_initial_actions
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
+from sb3_elue.common.precision import check_autocast
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
 from sb3_elue.elue.diagnostics import BeliefProbe, belief_diagnostics, belief_drift, belief_probe
@@ -143,8 +144,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
         weights, Adam states and losses, and fp32 between the matmuls (the tanh-Gaussians of w and of the actions,
         the belief sums). The embedding step stays fp32 (its decoders' gradients drown in bf16's rounding once their
         sigma is small) and so does ``predict``. It pays at large batches on CPUs with AMX or AVX512-BF16 (1.6-2.1x
-        at batch 4096-5120 on one core, docs/benchmarks.md) and on recent GPUs; at small batches the actor's gradient
-        through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
+        at batch 4096-5120 on one core, docs/benchmarks.md) and on recent GPUs; on a CPU without them bf16 is
+        emulated and about ten times slower than fp32, and the constructor warns. At small batches the actor's
+        gradient through Q is noisier in bf16 (5 % off fp32's at batch 4096, 30 % at 128)
     :param compile_update: run the RL update's losses and the embedding loss (forward and backward) under
         ``torch.compile``: the same update to float rounding, with the elementwise work between the matmuls fused.
         On this project's CPU 1.03-1.15x the updates per second at batch 256 and no gain at 4096-5120

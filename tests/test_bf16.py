@@ -108,6 +108,11 @@ def test_warns_where_the_cpu_emulates_bf16(tiny_elue, monkeypatch, tmp_path, rat
         assert "autocast=None" in str(slow[0].message) and "20 times" in str(slow[0].message)
 
 
-def test_the_cpu_probe_measures_a_positive_ratio():
+def test_the_cpu_probe_measures_a_positive_ratio_without_touching_the_global_random_stream():
+    th.manual_seed(0)
+    expected = th.rand(3)
+    th.manual_seed(0)
+    precision.cpu_matmul_time_ratio.cache_clear()
     ratio = precision.cpu_matmul_time_ratio(th.bfloat16)
     assert np.isfinite(ratio) and ratio > 0
+    assert th.equal(th.rand(3), expected)

@@ -41,7 +41,8 @@ def _median_matmul_seconds(a: th.Tensor, b: th.Tensor) -> float:
 @functools.cache
 def cpu_matmul_time_ratio(dtype: th.dtype) -> float:
     """Time of a square matmul in ``dtype`` over its time in fp32 on this CPU (measured once per process)."""
-    a, b = th.randn(_PROBE_SIZE, _PROBE_SIZE), th.randn(_PROBE_SIZE, _PROBE_SIZE)
+    generator = th.Generator().manual_seed(0)  # its own: the probe must not move the seeded global stream
+    a, b = (th.randn(_PROBE_SIZE, _PROBE_SIZE, generator=generator) for _ in range(2))
     fp32 = _median_matmul_seconds(a, b)
     return _median_matmul_seconds(a.to(dtype), b.to(dtype)) / max(fp32, 1e-9)
 

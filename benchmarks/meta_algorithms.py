@@ -4,8 +4,7 @@
 on PointGoal the ``*_POINT_GOAL_HYPERPARAMS`` dicts, ELUE's from ``sb3_elue.demo``; elsewhere ELUE, NoEmb and
 ELUE-SACent the env's entry of ``zoo_configs/elue.yml``, PEARL ``zoo_configs/pearl.yml``, RL2 and the Oracle their
 ``*_DEFAULT_HYPERPARAMS``), which env of held-out tasks it meets and how a trial there is scored. A module of its own
-so that other benchmarks (``task_input.py``) share the protocol, and so that ``sample_efficiency.py``'s spawned
-workers import the registry without the command line.
+so that other benchmarks (``task_input.py``) share the protocol without importing the sample-efficiency runner.
 """
 
 from collections.abc import Callable

@@ -243,11 +243,7 @@ def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
     spec = importlib.util.spec_from_file_location("meta_algorithms", ROOT / "benchmarks" / "meta_algorithms.py")
     assert spec is not None and spec.loader is not None
     benchmark = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    try:
-        spec.loader.exec_module(benchmark)
-    finally:
-        sys.path.remove(str(ROOT / "benchmarks"))
+    spec.loader.exec_module(benchmark)  # it imports only the library, so benchmarks/ need not be on sys.path
     model = benchmark.ALGOS["noemb"].build(ENV_ID, 0, "zoo", {"num_train_tasks": 7}, learning_starts=10)
     train_goals = unwrap_meta_env(model.env.envs[0]).tasks
     assert len(train_goals) == 7

@@ -28,6 +28,7 @@ from sb3_elue.baselines import (
 from sb3_elue.common.evaluation import MetaEvaluation, evaluate_meta
 from sb3_elue.demo import ENV_ID as POINT_GOAL
 from sb3_elue.demo import ORACLE_DEFAULT_HYPERPARAMS, ORACLE_POINT_GOAL_HYPERPARAMS, POINT_GOAL_HYPERPARAMS
+from sb3_elue.envs.factory import SPLIT_SIZES
 from sb3_elue.hyperparams import zoo_entry
 
 POINT_FAMILIES = (POINT_GOAL, "sb3_elue/PointRotation-v0")  # the small-network settings of the point robot
@@ -43,6 +44,15 @@ def task_kwargs(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[s
     ``--env-kwargs`` over them.
     """
     return {**zoo_entry("elue", env_id)[1], **(env_kwargs or {})}
+
+
+def held_out_task_kwargs(env_id: str, env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """
+    The held-out envs' arguments: the train split's size from ELUE's zoo entry (a family that draws its tasks draws
+    the test split after the train split, so the two must agree), then ``--env-kwargs`` over them.
+    """
+    entry = zoo_entry("elue", env_id)[1]
+    return {**{key: entry[key] for key in SPLIT_SIZES if key in entry}, **(env_kwargs or {})}
 
 
 def elue_hyperparams(env_id: str) -> dict[str, Any]:
@@ -112,7 +122,7 @@ Builder = Callable[..., BaseAlgorithm]  # (env id, seed, config, env kwargs, **o
 
 
 def meta_test_env(env_id: str, seed: int, env_kwargs: dict[str, Any] | None = None) -> Any:
-    return make_meta_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {}))
+    return make_meta_vec_env(env_id, split="test", seed=seed, **held_out_task_kwargs(env_id, env_kwargs))
 
 
 @dataclass(frozen=True)
@@ -175,7 +185,7 @@ ALGOS: dict[str, Algo] = {
         "rl2",
         build_rl2,
         lambda env_id, seed, env_kwargs=None: make_rl2_vec_env(
-            env_id, n_envs=1, split="test", seed=seed, **(env_kwargs or {})
+            env_id, n_envs=1, split="test", seed=seed, **held_out_task_kwargs(env_id, env_kwargs)
         ),
         _evaluate_trials,
     ),
@@ -183,14 +193,18 @@ ALGOS: dict[str, Algo] = {
         "Oracle",
         "oracle",
         build_oracle,
-        lambda env_id, seed, env_kwargs=None: make_oracle_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {})),
+        lambda env_id, seed, env_kwargs=None: make_oracle_vec_env(
+            env_id, split="test", seed=seed, **held_out_task_kwargs(env_id, env_kwargs)
+        ),
         _evaluate_trials,
     ),
     "sac": Algo(
         "SAC (state only)",
         "sac",
         build_state_sac,
-        lambda env_id, seed, env_kwargs=None: make_state_vec_env(env_id, split="test", seed=seed, **(env_kwargs or {})),
+        lambda env_id, seed, env_kwargs=None: make_state_vec_env(
+            env_id, split="test", seed=seed, **held_out_task_kwargs(env_id, env_kwargs)
+        ),
         _evaluate_trials,
     ),
 }

@@ -32,12 +32,13 @@ from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.baselines.oracle import task_vector
 from sb3_elue.common.buffers import TaskBatch
 from sb3_elue.common.evaluation import evaluate_meta
-from sb3_elue.demo import ENV_ID, POINT_GOAL_HYPERPARAMS
+from sb3_elue.demo import ENV_ID, POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
 from sb3_elue.elue.policies import BeliefPolicy
 from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 AGENTS = ("belief", "task_as_belief", "task_in_state")
+BELIEF_OPTIONS = ("rl_beliefs", "embedding_context_source", "embedding_target")  # the zoo entry's, for the encoder
 
 
 class TaskInState(gym.ObservationWrapper):
@@ -90,11 +91,13 @@ def build(
 ) -> tuple[ELUE, Any, Any]:
     """
     The model, its training env and its eval env (held-out tasks); ``elue_kwargs`` override the belief agent's,
-    ``env_kwargs`` go to both envs (e.g. ``num_train_tasks``: the held-out tasks are drawn after the train tasks, so
-    another train split also draws other held-out goals).
+    ``env_kwargs`` go to both envs over the zoo entry's (e.g. ``num_train_tasks``: the held-out tasks are drawn after
+    the train tasks, so another train split also draws other held-out goals).
     """
     hyperparams = dict(POINT_GOAL_HYPERPARAMS)
-    env_kwargs = env_kwargs or {}
+    env_kwargs = {**POINT_GOAL_ENV_KWARGS, **(env_kwargs or {})}
+    if agent != "belief":  # the task agents have no encoder to train or beliefs to choose
+        hyperparams = {key: value for key, value in hyperparams.items() if key not in BELIEF_OPTIONS}
     if agent == "task_in_state":
 
         def factory(**kwargs: Any) -> gym.Env:
@@ -152,7 +155,10 @@ def main() -> None:
     parser.add_argument("--eval-tasks", type=int, default=24)
     parser.add_argument("--elue-kwargs", type=json.loads, default={}, help="JSON dict of the belief agent's ELUE arguments")
     parser.add_argument(
-        "--env-kwargs", type=json.loads, default={}, help='JSON dict of the envs\' arguments, e.g. {"num_train_tasks": 200}'
+        "--env-kwargs",
+        type=json.loads,
+        default={},
+        help="JSON dict of the envs' arguments over the zoo entry's, e.g. {\"num_train_tasks\": 40}",
     )
     parser.add_argument("--save-models", default=None, help="folder for each run's final model, AGENT_seedS.zip")
     args = parser.parse_args()

@@ -33,6 +33,8 @@ def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
 
 
 POINT_GOAL_HYPERPARAMS = zoo_hyperparams("elue", ENV_ID)
+# The entry's train split (200 goals): the held-out goals are drawn after the train goals, so the test env takes it too.
+POINT_GOAL_ENV_KWARGS = zoo_entry("elue", ENV_ID)[1]
 PEARL_POINT_GOAL_HYPERPARAMS = zoo_hyperparams("pearl", ENV_ID)
 ORACLE_POINT_GOAL_HYPERPARAMS = oracle_hyperparams(POINT_GOAL_HYPERPARAMS)
 # Other families: the Oracle takes the RL settings of elue.yml's default (ML1) entry.
@@ -54,7 +56,7 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(1)  # these networks are too small for two threads to pay off
 
-    env = make_meta_vec_env(ENV_ID, n_envs=1, seed=args.seed)
+    env = make_meta_vec_env(ENV_ID, n_envs=1, seed=args.seed, **POINT_GOAL_ENV_KWARGS)
     model = ELUE("BeliefPolicy", env, seed=args.seed, verbose=0, **POINT_GOAL_HYPERPARAMS)
     print(f"Meta-training ELUE on {ENV_ID} for {args.timesteps} steps")
     start = time.time()
@@ -64,7 +66,7 @@ def main() -> None:
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "elue_point_goal")
     model.save(path)
-    test_env = make_meta_vec_env(ENV_ID, split="test", n_envs=1, seed=args.seed + 1)
+    test_env = make_meta_vec_env(ENV_ID, split="test", n_envs=1, seed=args.seed + 1, **POINT_GOAL_ENV_KWARGS)
     loaded = ELUE.load(path, env=test_env)
     print(f"Saved and reloaded {path}.zip; meta-test on {args.n_test_tasks} held-out tasks, 3 episodes each")
     online = evaluate_meta(loaded, test_env, args.n_test_tasks, 3, belief="online")

@@ -16,7 +16,7 @@ from sb3_elue.common.adaptation import get_adaptation_mode
 from sb3_elue.common.callbacks import MetaEvalCallback
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.common.networks import NETWORK_KEYS
-from sb3_elue.demo import POINT_GOAL_HYPERPARAMS
+from sb3_elue.demo import POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy
 from sb3_elue.elue.metaworld_agent import MetaWorldAgent
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
@@ -33,7 +33,7 @@ ADAPT = dict(total_timesteps=120, learning_starts=40, batch_size=32, seed=0)
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A PointGoal model meta-trained once for the module (about 30 s on one thread), saved."""
-    model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
+    model = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0, **POINT_GOAL_ENV_KWARGS), seed=0, **POINT_GOAL_HYPERPARAMS)
     model.learn(TRAIN_STEPS)
     path = tmp_path_factory.mktemp("model") / "elue_point_goal.zip"
     model.save(path)
@@ -42,7 +42,7 @@ def trained(tmp_path_factory):
 
 @pytest.fixture
 def test_env():
-    return make_meta_vec_env(ENV_ID, split="test", seed=1)
+    return make_meta_vec_env(ENV_ID, split="test", seed=1, **POINT_GOAL_ENV_KWARGS)
 
 
 def flat(module: th.nn.Module) -> th.Tensor:
@@ -138,7 +138,9 @@ def online_minus_prior(model: ELUE, env) -> float:
 
 @pytest.mark.slow
 def test_evaluate_meta_shapes_and_training_makes_the_belief_matter(trained, test_env):
-    untrained = ELUE("BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0), seed=0, **POINT_GOAL_HYPERPARAMS)
+    untrained = ELUE(
+        "BeliefPolicy", make_meta_vec_env(ENV_ID, seed=0, **POINT_GOAL_ENV_KWARGS), seed=0, **POINT_GOAL_HYPERPARAMS
+    )
     before = online_minus_prior(untrained, test_env)
     after = online_minus_prior(ELUE.load(trained, env=test_env), test_env)
     assert after > 0.3 and after > 3 * before, f"|online - prior| return: untrained {before:.3f}, trained {after:.3f}"

@@ -75,6 +75,15 @@ sb3_elue/PointGoal-v0: &point
   max_context: 20
   policy_kwargs: "dict(net_arch=[64, 64], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64],
     representation_dim=16)"
+  # our choice, measured (docs/benchmarks.md, "What the belief gives pi"): with 200 train goals in place of PEARL's
+  # 40 the belief codes the goal instead of labelling 40 tasks, and training the encoder on trial prefixes and half
+  # of pi, Q and V on the beliefs the transitions were collected under pays once it does (first episode at 20k
+  # -6.9 +/- 0.3 against -11.5 +/- 2.3 with the paper's settings and 40 goals)
+  rl_beliefs: mixed
+  embedding_context_source: trajectory
+  embedding_target: held_out
+  env_kwargs:
+    num_train_tasks: 200  # the test split is drawn after the train split: meta-test with the same num_train_tasks
 
 # The cheap dynamics-only family (actions rotated per task, 25-step episodes): PointGoal's settings, a context of
 # one episode.

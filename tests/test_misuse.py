@@ -8,6 +8,7 @@ from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 from tiny import ENV_ID
 
 from sb3_elue import MetaEvalCallback, make_meta_vec_env
+from sb3_elue.common.evaluation import evaluate_meta
 
 
 def env():
@@ -54,3 +55,23 @@ def test_meta_eval_callback_is_importable_from_the_top_level():
     from sb3_elue.common.callbacks import MetaEvalCallback as where_it_lives
 
     assert MetaEvalCallback is where_it_lives
+
+
+def test_meta_testing_on_another_task_draw_warns_and_the_draw_is_saved(algorithm, tmp_path):
+    """PointGoal draws its test goals after its train goals: a test env made without the training num_train_tasks
+    holds other goals, here some of the model's training goals."""
+    trained_on = make_meta_vec_env(ENV_ID, n_envs=1, seed=0, num_train_tasks=50)
+    algorithm.model(trained_on).save(tmp_path / "model.zip")
+    model = algorithm.cls.load(tmp_path / "model.zip")
+    assert model.train_task_draw == {"num_train_tasks": 50, "num_test_tasks": 24, "task_seed": 0}
+    other_draw = make_meta_vec_env(ENV_ID, split="test", seed=1)
+    with pytest.warns(UserWarning, match="may include the model's training tasks.*num_train_tasks=50, num_test_tasks=24"):
+        evaluate_meta(model, other_draw, n_tasks=1, episodes_per_task=1)
+    with pytest.warns(UserWarning, match="are not the held-out tasks of its draw"):
+        evaluate_meta(model, make_meta_vec_env(ENV_ID, split="test", num_train_tasks=50, task_seed=1), 1, 1)
+    with pytest.warns(UserWarning, match=r"adapt\(\): the model meta-trained on the train split"):
+        model.adapt(other_draw, 20, learning_starts=20)
+    same_draw = make_meta_vec_env(ENV_ID, split="test", seed=1, num_train_tasks=50)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        evaluate_meta(algorithm.cls.load(tmp_path / "model.zip", env=same_draw), same_draw, 1, 1)

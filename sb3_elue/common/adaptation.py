@@ -25,7 +25,14 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import set_random_seed
 
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
-from sb3_elue.common.evaluation import TrialRunner, batch_observation, single_env, trial_length, warn_if_train_split
+from sb3_elue.common.evaluation import (
+    TrialRunner,
+    batch_observation,
+    single_env,
+    trial_length,
+    warn_if_other_task_draw,
+    warn_if_train_split,
+)
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.envs.meta_env import MetaTaskEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
@@ -253,6 +260,7 @@ def _task_env(model: "MetaOffPolicyAlgorithm", env: GymEnv, task: int) -> tuple[
     if not 0 <= task < len(meta.tasks):
         raise ValueError(f"task must be in [0, {len(meta.tasks)}) for this split, got {task}.")
     warn_if_train_split(meta, "adapt()")
+    warn_if_other_task_draw(model, meta, "adapt()")
     return gym_env, meta
 
 

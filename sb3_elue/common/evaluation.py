@@ -89,6 +89,43 @@ def warn_if_train_split(env: gym.Env, caller: str) -> None:
         )
 
 
+def train_task_draw(env: VecEnv | None) -> dict[str, int] | None:
+    """
+    The task draw of ``env``'s train split (``MetaTaskEnv.task_draw``), which a model records at construction; None
+    for a test env, a family whose task lists are given, or an env that is not a MetaTaskEnv.
+    """
+    if env is None:
+        return None
+    try:
+        metadata, draw = env.get_attr("metadata", [0])[0], env.get_attr("task_draw", [0])[0]
+    except AttributeError:
+        return None
+    return dict(draw) if draw is not None and metadata.get("split") == "train" else None
+
+
+def warn_if_other_task_draw(model: Any, meta: MetaTaskEnv, caller: str) -> None:
+    """
+    Warn when ``meta`` is the test split of another task draw than the one ``model`` meta-trained on. A family that
+    draws its tasks draws the test split after the train split: a test env made with another ``num_train_tasks``
+    (or ``num_test_tasks``, ``task_seed``) holds other tasks, with the same ``task_seed`` and fewer train tasks some of
+    the model's training tasks.
+
+    :param model: the model being meta-tested (its ``train_task_draw``, if any)
+    :param meta: the test env's MetaTaskEnv
+    :param caller: who is warning, for the message
+    """
+    trained, drawn = getattr(model, "train_task_draw", None), getattr(meta, "task_draw", None)
+    if trained is None or drawn is None or meta.metadata.get("split") != "test" or drawn == trained:
+        return
+    overlap = drawn["task_seed"] == trained["task_seed"] and drawn["num_train_tasks"] < trained["num_train_tasks"]
+    consequence = "may include the model's training tasks" if overlap else "are not the held-out tasks of its draw"
+    arguments = ", ".join(f"{key}={value}" for key, value in trained.items())
+    warnings.warn(
+        f"{caller}: the model meta-trained on the train split of the task draw {trained}, this test env is the test "
+        f"split of {drawn}: its tasks {consequence}. Make the test env with the training env's {arguments}."
+    )
+
+
 def trial_seed(seed: int | None, task: int) -> int | None:
     """The reset seed of the trial on task index ``task`` (None keeps the env's own stream)."""
     return None if seed is None else seed + task
@@ -243,6 +280,7 @@ def evaluate_meta(
     if belief not in ("online", "prior"):
         raise ValueError(f"belief must be 'online' or 'prior', got {belief!r}.")
     with meta_test_trials(env, n_tasks, episodes_per_task) as (gym_env, meta, n_tasks):
+        warn_if_other_task_draw(model, meta, "evaluate_meta()")
         returns = np.zeros((n_tasks, episodes_per_task))
         successes = np.zeros((n_tasks, episodes_per_task))
         runner = TrialRunner(gym_env, model, deterministic, prior_observation if belief == "prior" else None)

@@ -21,7 +21,7 @@ from torch import nn
 
 from sb3_elue.common.adaptation import AdaptationMode, AdaptationResult, adapt, check_spaces
 from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
-from sb3_elue.common.evaluation import Observation
+from sb3_elue.common.evaluation import Observation, train_task_draw
 from sb3_elue.common.fused_adam import fused_adam_step
 from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_observation_space
 from sb3_elue.common.policies import MetaPolicy
@@ -188,6 +188,9 @@ class MetaOffPolicyAlgorithm(CheckpointMixin):
         self.kl_weight = kl_weight
         self.reward_scale = reward_scale
         self.max_grad_norm = max_grad_norm
+        # Saved with the model (load restores it over the value taken here): meta-testing on the test split of another
+        # task draw warns (sb3_elue.common.evaluation.warn_if_other_task_draw).
+        self.train_task_draw = train_task_draw(self.env)
 
     @classmethod
     def _check_replay_buffer_class(cls, replay_buffer_class: type[ReplayBuffer] | None) -> None:

@@ -122,7 +122,14 @@ class FactoryArgs:
             seed=self.seed,
             task_sampling=self.task_sampling,
             split=self.split,
+            task_draw=self.task_draw(),
         )
+
+    def task_draw(self) -> dict[str, int] | None:
+        """What fixes a drawing family's two splits (``drawn_tasks``); None for a family whose task lists are given."""
+        if self.num_train_tasks is None or self.num_test_tasks is None:
+            return None
+        return {"num_train_tasks": self.num_train_tasks, "num_test_tasks": self.num_test_tasks, "task_seed": self.task_seed}
 
 
 def _shared_parameters(family_defaults: dict[str, Any]) -> list[inspect.Parameter]:

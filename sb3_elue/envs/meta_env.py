@@ -136,6 +136,9 @@ class MetaTaskEnv(gym.Env):
     :param task_sampling: ``"uniform"`` (random task each trial) or ``"cycle"`` (tasks in order, for evaluation)
     :param split: which split the tasks are ("train" / "test"), recorded in ``metadata["split"]`` (visible through
         wrappers) so that evaluation and adaptation can warn when they are given training tasks
+    :param task_draw: for a family that draws its train and test tasks together, the draw's ``num_train_tasks``,
+        ``num_test_tasks`` and ``task_seed`` (kept as ``self.task_draw``), so that meta-testing can warn when a model
+        trained on one draw's train split is scored on another draw's test split
     """
 
     metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
@@ -149,6 +152,7 @@ class MetaTaskEnv(gym.Env):
         task_ids: Sequence[int] | None = None,
         task_sampling: TaskSampling = "uniform",
         split: str | None = None,
+        task_draw: dict[str, int] | None = None,
     ):
         super().__init__()
         # The env's render modes and frame rate, so that video recorders (SB3's VecVideoRecorder, gymnasium's
@@ -180,6 +184,7 @@ class MetaTaskEnv(gym.Env):
         self.task_ids = ids
         self.episodes_per_task = int(episodes_per_task)
         self.task_sampling = task_sampling
+        self.task_draw = None if task_draw is None else dict(task_draw)
         self.render_mode = getattr(env, "render_mode", None)
 
         inner_obs = _finite_box(env.observation_space)  # type: ignore[arg-type]

@@ -18,6 +18,13 @@ ZOO_CONFIGS = Path(__file__).resolve().parent / "zoo_configs"
 ZOO_ONLY_KEYS = ("n_timesteps", "policy", "env_kwargs", "monitor_kwargs", "n_envs", "normalize", "env_wrapper", "callback")
 
 
+def yaml_entry(path: str | Path, env_id: str) -> dict[str, Any]:
+    """``env_id``'s entry (or ``default``) of the zoo YAML at ``path``, as written (``{}`` when it has neither)."""
+    with open(path) as file:
+        entries = yaml.safe_load(file)
+    return dict(entries.get(env_id, entries.get("default", {})))
+
+
 def zoo_entry(algo: str, env_id: str, config_dir: str | Path = ZOO_CONFIGS) -> tuple[dict[str, Any], dict[str, Any]]:
     """
     Constructor arguments and ``env_kwargs`` of ``env_id``'s entry (or ``default``) in ``<config_dir>/<algo>.yml``.
@@ -30,9 +37,7 @@ def zoo_entry(algo: str, env_id: str, config_dir: str | Path = ZOO_CONFIGS) -> t
     path = Path(config_dir) / f"{algo}.yml"
     if not path.exists():
         return {}, {}
-    with open(path) as file:
-        entries = yaml.safe_load(file)
-    entry = dict(entries.get(env_id, entries.get("default", {})))
+    entry = yaml_entry(path, env_id)
     env_kwargs = dict(entry.get("env_kwargs") or {})
     hyperparams = {k: v for k, v in entry.items() if k not in ZOO_ONLY_KEYS}
     if isinstance(hyperparams.get("policy_kwargs"), str):

@@ -32,8 +32,9 @@ from rl_zoo3.utils import ALGOS
 from sqlalchemy import exc as sqlalchemy_exc
 
 from sb3_elue import ELUE, PEARL
+from sb3_elue.envs.factory import SPLIT_SIZES
 from sb3_elue.envs.rendering import display_available
-from sb3_elue.hyperparams import ZOO_CONFIGS
+from sb3_elue.hyperparams import ZOO_CONFIGS, yaml_entry
 
 ALGO = "elue"
 PEARL_ALGO = "pearl"
@@ -211,8 +212,8 @@ what differs from python -m rl_zoo3.train / enjoy:
                checkout): elue.yml for --algo elue, pearl.yml for --algo pearl, rl2.yml for --algo ppo_lstm on an
                sb3_elue/ env; the zoo's own hyperparams folder otherwise
   test split   evaluation uses the held-out tasks unless you give a split: train adds --eval-env-kwargs
-               <your --env-kwargs> split:'test' (the EvalCallback, each -optimize trial); enjoy adds split:'test'
-               to its --env-kwargs
+               <your --env-kwargs> split:'test' (the EvalCallback, each -optimize trial; without --env-kwargs,
+               the YAML entry's num_train_tasks and num_test_tasks); enjoy adds split:'test' to its --env-kwargs
   --trial-id   fails without --storage and --study-name, and for trial 0 (the zoo would silently train with the
                YAML's values instead)
   -optimize    with --storage and --study-name, creates the study (direction maximize) before the zoo joins it,
@@ -258,6 +259,9 @@ def meta_test_defaults(command: str, args: list[str]) -> list[str]:
 
     ``train``: without ``--eval-env-kwargs`` the zoo evaluates with the ``--env-kwargs`` (or the env's defaults),
     so ``--eval-env-kwargs <the --env-kwargs> split:'test'`` is added; an explicit ``--eval-env-kwargs`` is kept.
+    Without ``--env-kwargs`` the zoo trains on the ``-conf`` entry's ``env_kwargs``: their split sizes
+    (``num_train_tasks``, ``num_test_tasks``) are added too, as a family that draws its tasks draws the test split
+    after the train split.
     ``enjoy``: its ``--env-kwargs`` update the training run's env kwargs; ``split:'test'`` is added to them unless
     they give a split.
 
@@ -270,13 +274,22 @@ def meta_test_defaults(command: str, args: list[str]) -> list[str]:
         known, _ = _parser(*ENV_KWARGS_FLAGS).parse_known_args(args)
         if known.eval_env_kwargs is not None:
             return args
-        env_kwargs = known.env_kwargs or []
+        env_kwargs = known.env_kwargs or _entry_split_sizes(args)
         return [*args, "--eval-env-kwargs", *env_kwargs, *([] if _has_split(env_kwargs) else [TEST_SPLIT])]
     known, rest = _parser("--env-kwargs").parse_known_args(args)
     if _has_split(known.env_kwargs):
         return args
     # The zoo keeps the last --env-kwargs only: the user's entries move into ours.
     return [*rest, "--env-kwargs", *(known.env_kwargs or []), TEST_SPLIT]
+
+
+def _entry_split_sizes(args: list[str]) -> list[str]:
+    """The split sizes of the ``-conf`` YAML entry's ``env_kwargs`` that ``train`` would use, as zoo entries."""
+    options = train_options(args)
+    if options.conf_file is None or not options.conf_file.endswith((".yml", ".yaml")):
+        return []
+    env_kwargs = yaml_entry(options.conf_file, options.env).get("env_kwargs") or {}
+    return [f"{key}:{env_kwargs[key]!r}" for key in SPLIT_SIZES if key in env_kwargs]
 
 
 def train_options(args: list[str]) -> argparse.Namespace:

@@ -125,6 +125,9 @@ def test_meta_test_split_defaults():
         "split:'test'",
     ]
     assert meta_test_defaults("train", ["--eval-env-kwargs", "split:'train'"]) == ["--eval-env-kwargs", "split:'train'"]
+    # The entry's train split reaches the held-out env: PointGoal's test goals are drawn after its 200 train goals.
+    entry_args = ["--env", ENV_ID, "-conf", str(ZOO_CONFIGS / "elue.yml")]
+    assert meta_test_defaults("train", entry_args)[-3:] == ["--eval-env-kwargs", "num_train_tasks:200", "split:'test'"]
     enjoy_args = ["--env-kwargs", "num_tasks:5", "--env", ENV_ID]
     assert meta_test_defaults("enjoy", enjoy_args) == ["--env", ENV_ID, "--env-kwargs", "num_tasks:5", "split:'test'"]
     assert meta_test_defaults("enjoy", ["--env-kwargs", "split:'train'"]) == ["--env-kwargs", "split:'train'"]
@@ -150,7 +153,9 @@ def test_train_writes_the_zoo_run_folder(trained):
     assert monitor[1] == "r,l,t,is_success,task_id" and len(monitor) > 2  # the YAML's monitor_kwargs
     assert load_yaml(run / RUN_NAME / "config.yml")["max_context"] == POINT_GOAL_HYPERPARAMS["max_context"]
     saved_args = load_yaml(run / RUN_NAME / "args.yml")
-    assert saved_args["eval_env_kwargs"] == {"split": "test"}
+    # the EvalCallback scores the held-out goals of the entry's draw: the test split after its 200 train goals
+    assert saved_args["eval_env_kwargs"] == {"num_train_tasks": 200, "split": "test"}
+    assert model.train_task_draw == {"num_train_tasks": 200, "num_test_tasks": 24, "task_seed": 0}
     assert saved_args["conf_file"] == str(ZOO_CONFIGS / "elue.yml"), "no -conf: the package's YAML"
     assert len(np.load(run / "evaluations.npz")["timesteps"]) == 2  # the EvalCallback ran at steps 100 and 200
 

@@ -236,8 +236,8 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
 
 
 def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
-    """--env-kwargs: every algorithm's train env and its held-out env get them (PointGoal draws its test split after
-    the train split, so both must know the train split's size)."""
+    """--env-kwargs over the zoo entry's: every algorithm's train env and its held-out env get them (PointGoal draws
+    its test split after the train split, so both must know the train split's size)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location("meta_algorithms", ROOT / "benchmarks" / "meta_algorithms.py")
@@ -251,6 +251,12 @@ def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
     default_test_goals = unwrap_meta_env(benchmark.ALGOS["elue"].make_eval_env(ENV_ID, 0, None).envs[0]).tasks
     assert not np.allclose(np.asarray(test_goals[:3]), np.asarray(default_test_goals[:3]))
     assert not any(np.allclose(goal, train) for goal in test_goals for train in train_goals)
+    # Without them, the zoo entry's train split (200 goals) for training, and its held-out goals for every method.
+    entry_goals = unwrap_meta_env(benchmark.ALGOS["noemb"].build(ENV_ID, 0, "zoo", None).env.envs[0]).tasks
+    assert len(entry_goals) == 200
+    for name in ("elue", "oracle", "rl2"):
+        held_out = unwrap_meta_env(benchmark.ALGOS[name].make_eval_env(ENV_ID, 0, None).envs[0]).tasks
+        assert not any(np.allclose(goal, train) for goal in held_out for train in entry_goals), name
 
 
 def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):

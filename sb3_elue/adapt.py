@@ -22,7 +22,7 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_elue.common.adaptation import adaptation_csv_path
-from sb3_elue.common.save_util import saved_algorithm_name
+from sb3_elue.common.save_util import saved_algorithm_name, saved_train_task_draw
 from sb3_elue.elue.elue import ELUE
 from sb3_elue.envs import make_meta_vec_env
 from sb3_elue.pearl.pearl import PEARL
@@ -129,7 +129,8 @@ def _parser() -> argparse.ArgumentParser:
         nargs="+",
         default=None,
         help="keyword arguments of the env factory as in the zoo, key:value with Python values (e.g. "
-        "max_episode_steps:150), or one JSON object; they update a zoo run's own (default: the zoo run's, else none)",
+        "max_episode_steps:150), or one JSON object; they update a zoo run's own (default: the zoo run's, else none; "
+        "num_train_tasks, num_test_tasks and task_seed default to the model's training draw, so the test split is its)",
     )
     parser.add_argument(
         "--learning-starts",
@@ -170,6 +171,9 @@ def _model_and_env_kwargs(parser: argparse.ArgumentParser, args: argparse.Namesp
         env_kwargs.update(parse_env_kwargs(args.env_kwargs or []))
     except (argparse.ArgumentTypeError, json.JSONDecodeError) as error:
         parser.error(str(error))
+    # A family that draws its tasks draws the test split after the train split: the model's own draw, unless given.
+    for key, value in (saved_train_task_draw(model_path) or {}).items():
+        env_kwargs.setdefault(key, value)
     return model_path, env_kwargs
 
 

@@ -1,6 +1,7 @@
 """Meta-test adaptation (Algorithm 2), evaluate_meta, MetaEvalCallback, the Meta-World adapter and the adapt CLI."""
 
 import csv
+import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -261,6 +262,16 @@ def test_train_split_warns_and_adapting_twice_is_refused(trained):
         model.adapt(train_env, 20, mode="inference", learning_starts=20)
     with pytest.raises(ValueError, match="already adapted"):
         model.adapt(train_env, 20, mode="inference")
+
+
+def test_adapt_cli_meta_tests_on_the_test_split_of_the_models_task_draw(tmp_path, tiny_elue):
+    tiny_elue(make_meta_vec_env(ENV_ID, seed=0, num_train_tasks=50)).save(tmp_path / "model.zip")
+    common = ["--model", str(tmp_path / "model.zip"), "--env", ENV_ID, "--timesteps", "20", "--out", str(tmp_path)]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*task draw")
+        main([*common, "--learning-starts", "20"])
+    with pytest.warns(UserWarning, match="may include the model's training tasks"):  # a draw given is kept
+        main([*common, "--learning-starts", "20", "--env-kwargs", "num_train_tasks:40"])
 
 
 def test_adapt_cli_takes_any_saved_model_trained_on_several_envs(tmp_path, algorithm):

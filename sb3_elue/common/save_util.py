@@ -185,6 +185,19 @@ def saved_algorithm_name(path: str | pathlib.Path | io.BufferedIOBase) -> str:
     return policy_module.split(".")[1].upper() if policy_module.startswith("sb3_elue.") else policy_module
 
 
+def saved_train_task_draw(path: str | pathlib.Path) -> dict[str, int] | None:
+    """
+    The task draw a model zip of this package meta-trained on (``train_task_draw``; None for a family whose task
+    lists are given, or a zip from before it was recorded), read from SB3's JSON data entry without loading the model.
+
+    :param path: a model zip
+    """
+    _read_model_entries(path)  # a clear error for a file that is not a complete model zip
+    with zipfile.ZipFile(open_path(path, "r", suffix="zip")) as archive:
+        draw = json.loads(archive.read("data")).get("train_task_draw")
+    return None if draw is None else {key: int(value) for key, value in draw.items()}
+
+
 def read_metadata(path: str | pathlib.Path | io.BufferedIOBase, algorithm: type) -> dict[str, Any] | None:
     """
     Check that ``path`` is a complete model zip of ``algorithm`` that this version of sb3_elue can read, before

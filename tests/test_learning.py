@@ -11,7 +11,7 @@ from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.demo import ENV_ID, POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
 from sb3_elue.hyperparams import zoo_entry
 
-TRAIN_STEPS = 10_000
+TRAIN_STEPS = 7_500  # the learning check of docs/benchmarks.md runs 10k; three quarters of it keep CI in its 10 minutes
 N_TEST_TASKS = 10
 ROTATION_ID = "sb3_elue/PointRotation-v0"
 ROTATION_STEPS = 5_000

@@ -204,6 +204,20 @@ def test_capacity_is_per_task_and_not_allocated_up_front():
     assert buffer.size() == 0 and len(buffer.task_ids()) == 0
 
 
+def test_storage_follows_the_data_not_the_capacity():
+    """200 tasks of a few rows each in rings of 10^6: memory for the rows stored (numpy may back a large array with
+    2 MB huge pages, so a capacity allocated up front costs 2 MB per task and field at its first row)."""
+    buffer = make_buffer(capacity=10**6)
+    for step in range(3):
+        for task in range(200):
+            add_step(buffer, [task], step)
+    allocated = sum(getattr(buffer, name).nbytes for name in buffer._field_shapes())
+    assert allocated <= 256 * 4 * buffer._row_bytes  # slots rounded up to 256, rows to 4
+    for step in range(3, 70):  # one ring grows on, past several powers of two, keeping its rows
+        add_step(buffer, [7], step)
+    assert stored_steps(buffer, 7) == set(range(70)) and stored_steps(buffer, 8) == {0, 1, 2}
+
+
 def assert_same_buffer(a: MultiTaskReplayBuffer, b: MultiTaskReplayBuffer) -> None:
     np.testing.assert_array_equal(a.task_ids(), b.task_ids())
     assert a.size() == b.size()

@@ -93,11 +93,13 @@ class MultiTaskReplayBuffer(ReplayBuffer):
     of that task, so a full buffer holds ``buffer_size * n_tasks`` transitions (PEARL sizes its per-task buffers
     the same way). ``buffer_size`` is not divided by ``n_envs``, unlike SB3's ``ReplayBuffer``.
 
-    Storage: each field (s, a, s', r, done, timeout) is one array ``[task slot, buffer_size, ...]`` holding all
+    Storage: each field (s, a, s', r, done, timeout) is one array ``[task slot, ring rows, ...]`` holding all
     task rings, so a whole :meth:`sample_tasks` or :meth:`sample` batch is one vectorized ``take`` per field on the
-    flat ``slot * buffer_size + row`` index, with no Python loop over tasks or rows (and contiguous results).
-    The slot axis grows geometrically when new tasks appear, copying only the filled rows; ``np.zeros`` does not
-    touch its pages until they are written, so never-filled rows cost address space, not memory.
+    flat ``slot * ring rows + row`` index, with no Python loop over tasks or rows (and contiguous results).
+    Both axes grow geometrically, copying only the filled rows: the slot axis when new tasks appear, the row axis
+    (up to ``buffer_size``) when the fullest ring fills it, so memory follows the data stored, not the capacity.
+    (Allocating the capacity up front and relying on untouched pages costing nothing does not hold where numpy
+    backs large arrays with transparent huge pages: every task's first row then costs 2 MB per field.)
 
     With a ``spaces.Dict`` observation space (the MetaTaskEnv contract) only its ``observation`` entry, the state,
     is stored as s and s'; the ``transition`` and ``new_task`` entries are not (the context is rebuilt from stored
@@ -114,7 +116,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         truncations as terminations in the sampled ``dones`` (as SB3)
     """
 
-    # [task slot, buffer_size, *shape] storage of each field, see _field_shapes
+    # [task slot, ring rows, *shape] storage of each field, see _field_shapes
     _observations: np.ndarray
     _actions: np.ndarray
     _next_observations: np.ndarray
@@ -170,7 +172,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     # ------------------------------------------------------------------ storage
     def _field_shapes(self) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-        """Per-row shape and dtype of each stored field (each field is a ``[slot, buffer_size, *shape]`` array)."""
+        """Per-row shape and dtype of each stored field (each field is a ``[slot, ring rows, *shape]`` array)."""
         return {
             "_observations": ((self.obs_dim,), np.dtype(np.float32)),
             "_actions": ((self.action_dim,), self._action_dtype),
@@ -186,18 +188,34 @@ class MultiTaskReplayBuffer(ReplayBuffer):
     def _row_bytes(self) -> int:
         return sum(int(np.prod(shape)) * dtype.itemsize for shape, dtype in self._field_shapes().values())
 
+    @property
+    def _ring_rows(self) -> int:
+        """Rows allocated per ring (<= buffer_size): the stride of the flat index. Rings wrap only once it is full."""
+        return self._observations.shape[1]
+
+    def _rows_for(self, n_rows: int) -> int:
+        """Rows to allocate per ring for ``n_rows``: the next power of two, at most ``buffer_size``."""
+        return min(self.buffer_size, 1 << max(int(n_rows) - 1, 0).bit_length())
+
+    def _flat(self, slots: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Flat indices of rows of the slots' rings. Rows past a ring's newest (meaningless by contract, e.g. a trial's
+        history running past the end of the data) are taken modulo the rows allocated, so they stay in the ring."""
+        return slots * self._ring_rows + rows % self._ring_rows
+
     def _init_storage(self) -> None:
         for name, (shape, dtype) in self._field_shapes().items():
-            setattr(self, name, np.zeros((0, self.buffer_size, *shape), dtype=dtype))
+            setattr(self, name, np.zeros((0, 0, *shape), dtype=dtype))
         self._slot_task_ids = np.zeros(0, dtype=np.int64)  # task id held by each slot
         self._positions = np.zeros(0, dtype=np.int64)  # next write index of each ring
         self._sizes = np.zeros(0, dtype=np.int64)  # filled rows of each ring (== buffer_size when full)
         self._slot_of: dict[int, int] = {}
         self._n_slots = 0
 
-    def _grow(self, n_needed: int) -> None:
-        """Make room for at least ``n_needed`` slots (doubling), copying only the filled rows of existing rings."""
-        n_alloc = max(n_needed, 2 * len(self._sizes))
+    def _grow(self, n_needed: int, rows_needed: int = 0) -> None:
+        """Make room for at least ``n_needed`` slots (doubling) of at least ``rows_needed`` rows (the next power of two,
+        at most ``buffer_size``), copying only the filled rows of existing rings."""
+        n_alloc = max(n_needed, 2 * len(self._sizes)) if n_needed > len(self._sizes) else len(self._sizes)
+        n_rows = max(self._ring_rows, self._rows_for(rows_needed))
         if psutil is not None and not self._memory_warned:
             still_needed = (n_needed * self.buffer_size - self.size()) * self._row_bytes
             available = psutil.virtual_memory().available
@@ -210,13 +228,14 @@ class MultiTaskReplayBuffer(ReplayBuffer):
                 )
         for name in self._field_shapes():
             old = getattr(self, name)
-            # np.zeros does not touch its pages: rows never written cost address space, not memory.
-            new = np.zeros((n_alloc, *old.shape[1:]), dtype=old.dtype)
+            new = np.zeros((n_alloc, n_rows, *old.shape[2:]), dtype=old.dtype)
             for slot in range(self._n_slots):
                 new[slot, : self._sizes[slot]] = old[slot, : self._sizes[slot]]
             setattr(self, name, new)
         for name in ("_slot_task_ids", "_positions", "_sizes"):
             old = getattr(self, name)
+            if len(old) == n_alloc:
+                continue
             new = np.zeros(n_alloc, dtype=np.int64)
             new[: len(old)] = old
             setattr(self, name, new)
@@ -282,6 +301,8 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             ranks = np.empty(self.n_envs, dtype=np.int64)
             ranks[order] = np.arange(self.n_envs) - np.repeat(group_start, group_len)
         write_at = (self._positions[slots] + ranks) % self.buffer_size
+        if write_at.max() >= self._ring_rows:
+            self._grow(self._n_slots, int(write_at.max()) + 1)
         # Fancy-index assignment copies: no modification by reference
         self._observations[slots, write_at] = self._states(obs)
         self._actions[slots, write_at] = np.asarray(action).reshape(self.n_envs, self.action_dim)
@@ -329,7 +350,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         size, position = int(self._sizes[slot]), int(self._positions[slot])
         # A full ring's oldest row is the next one to be overwritten
         rows = np.arange(size) if size < self.buffer_size else (position + np.arange(size)) % self.buffer_size
-        fields = self._gather(slot * self.buffer_size + rows[None])
+        fields = self._gather(self._flat(np.array([slot]), rows[None]))
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
     # ----------------------------------------------------------------- sampling
@@ -355,9 +376,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         :return: a :class:`TaskBatch` of tensors ``[len(task_ids), n_per_task, ...]`` on ``self.device``
         """
         slots = self._slots_of(task_ids)
-        obs, actions, next_obs, rewards, dones = self._gather(
-            slots[:, None] * self.buffer_size + self._sample_rows(slots, n_per_task)
-        )
+        obs, actions, next_obs, rewards, dones = self._gather(self._flat(slots[:, None], self._sample_rows(slots, n_per_task)))
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in (obs, actions, next_obs, rewards, dones)))
 
     def sample_task_prefixes(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
@@ -374,7 +393,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         slots = self._slots_of(task_ids)
         rows = self._sample_rows(slots, n_per_task)
         keep = np.arange(n_per_task) < np.asarray(lengths).reshape(-1, 1)
-        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        fields = self._gather(self._flat(slots[:, None], rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
     def sample_trial_prefixes(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
@@ -407,7 +426,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
             else:
                 rows[i] = self._sample_rows(slots[i : i + 1], n_per_task)[0]
         keep = offsets < np.asarray(lengths).reshape(-1, 1)
-        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        fields = self._gather(self._flat(slots[:, None], rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
     def sample_trial_windows(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
@@ -429,7 +448,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         offsets = np.arange(n_per_task)
         rows = (oldest[:, None] + (starts[:, None] + offsets) % sizes[:, None]) % self.buffer_size
         keep = offsets < np.asarray(lengths).reshape(-1, 1)
-        fields = self._gather((slots[:, None] * self.buffer_size + rows)[keep])
+        fields = self._gather(self._flat(slots[:, None], rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
 
     def sample_tasks_with_histories(
@@ -470,8 +489,8 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         keys, trial_of = np.unique(slots[:, None] * self.buffer_size + trial_starts, return_inverse=True)
         slot_of_trial, start_of_trial = np.divmod(keys, self.buffer_size)
         trial_rows = (start_of_trial[:, None] + np.arange(history)) % self.buffer_size
-        batch = self._gather(slots[:, None] * self.buffer_size + rows)
-        trials = self._gather(slot_of_trial[:, None] * self.buffer_size + trial_rows)
+        batch = self._gather(self._flat(slots[:, None], rows))
+        trials = self._gather(self._flat(slot_of_trial[:, None], trial_rows))
         return (
             TaskBatch(*(th.as_tensor(x, device=self.device) for x in batch)),
             TaskBatch(*(th.as_tensor(x, device=self.device) for x in trials)).transitions(),
@@ -487,7 +506,7 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     def _gather(self, flat: np.ndarray) -> tuple[np.ndarray, ...]:
         """
-        Rows at flat indices ``slot * buffer_size + row``: one ``take`` per field on its ``[slot * capacity, ...]``
+        Rows at flat indices ``slot * ring rows + row``: one ``take`` per field on its ``[slot * ring rows, ...]``
         view, so every returned array is a fresh contiguous copy (``th.as_tensor`` wraps it without copying).
 
         :param flat: integer array of any shape ``batch_shape``
@@ -519,11 +538,11 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         index = np.random.randint(0, total, size=batch_size)
         slots = np.searchsorted(ends, index, side="right")
         rows = index - (ends[slots] - sizes[slots])
-        return self._get_samples(slots * self.buffer_size + rows, env=env)
+        return self._get_samples(self._flat(slots, rows), env=env)
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """
-        :param batch_inds: flat indices ``slot * buffer_size + row`` into the task rings
+        :param batch_inds: flat indices ``slot * ring rows + row`` into the task rings (see ``_flat``)
         :param env: associated VecNormalize, to normalize the observations and rewards
         """
         obs, actions, next_obs, rewards, dones = self._gather(batch_inds)
@@ -549,8 +568,8 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     # ----------------------------------------------------------------- pickling
     def __getstate__(self) -> dict[str, Any]:
-        # Save only the used slots and rows (never-written rows are zeros), so that a large per-task capacity does not
-        # bloat the file written by save_replay_buffer; __setstate__ restores the full-capacity layout.
+        # Save only the used slots and rows (never-written rows are zeros), so that allocated but empty rows do not
+        # bloat the file written by save_replay_buffer; __setstate__ allocates the rows they need.
         state = self.__dict__.copy()
         n_slots = self._n_slots
         max_rows = int(self._sizes[:n_slots].max()) if n_slots else 0
@@ -562,8 +581,9 @@ class MultiTaskReplayBuffer(ReplayBuffer):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+        n_rows = self._rows_for(int(self._sizes.max()) if self._n_slots else 0)
         for name, (shape, dtype) in self._field_shapes().items():
-            field = np.zeros((self._n_slots, self.buffer_size, *shape), dtype=dtype)
+            field = np.zeros((self._n_slots, n_rows, *shape), dtype=dtype)
             if name in state:  # buffers saved before a field existed (trial starts) load with it zero
                 stored = state[name]
                 field[:, : stored.shape[1]] = stored

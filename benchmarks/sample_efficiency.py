@@ -80,6 +80,20 @@ class RunSpec:
         found = Path(self.out, "checkpoints").glob(f"{prefix}*_steps.zip")
         return sorted(int(path.name[len(prefix) : -len("_steps.zip")]) for path in found)
 
+    def saved_run(self) -> tuple[str, dict[str, Any]]:
+        """The path and content of the run's JSON, which a resume goes on from; refused if launched otherwise."""
+        path = self.partial_path
+        if path is None or not os.path.exists(path):
+            raise FileNotFoundError(f"{path}: a checkpoint without its run's JSON; delete the checkpoint to start afresh.")
+        saved = json.loads(Path(path).read_text())
+        for key in ("env_id", "config", "overrides", "eval_every", "eval_tasks", "env_kwargs"):
+            if saved["spec"].get(key) != getattr(self, key):
+                raise ValueError(
+                    f"{path} was run with {key}={saved['spec'][key]!r}, this benchmark has {getattr(self, key)!r}: "
+                    "resume a run with the arguments it was launched with (only --steps may grow)."
+                )
+        return path, saved
+
 
 class CurveCallback(BaseCallback):
     """
@@ -118,16 +132,7 @@ class CurveCallback(BaseCallback):
 
     def restore(self, milestone: int) -> None:
         """The curves and times of the run's JSON, up to ``milestone`` (its latest checkpoint), to go on from there."""
-        path = self.spec.partial_path
-        if path is None or not os.path.exists(path):
-            raise FileNotFoundError(f"{path}: a checkpoint without its run's JSON; delete the checkpoint to start afresh.")
-        saved = json.loads(Path(path).read_text())
-        for key in ("env_id", "config", "overrides", "eval_every", "eval_tasks", "env_kwargs"):
-            if saved["spec"].get(key) != getattr(self.spec, key):
-                raise ValueError(
-                    f"{path} was run with {key}={saved['spec'][key]!r}, this benchmark has {getattr(self.spec, key)!r}: "
-                    "resume a run with the arguments it was launched with (only --steps may grow)."
-                )
+        path, saved = self.spec.saved_run()
         self.curves = {
             name: [point for point in saved["curves"].get(name, []) if point["steps"] <= milestone] for name in self.spec.algos
         }
@@ -377,6 +382,9 @@ def main(argv: list[str] | None = None) -> dict:
         for run, algos in runs.items()
         for seed in seeds
     ]
+    for spec in specs:
+        if spec.resume and spec.saved_milestones():
+            spec.saved_run()  # refuse a resume with other arguments before any run is built
     start = time.perf_counter()
     # spawn: fresh workers, no forked torch / OpenMP state
     with ProcessPoolExecutor(args.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:

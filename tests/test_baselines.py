@@ -1,5 +1,6 @@
 """RL2 and the Oracle (sb3_elue.baselines) and benchmarks/sample_efficiency.py."""
 
+import importlib
 import json
 import subprocess
 import sys
@@ -259,14 +260,15 @@ def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
         assert not any(np.allclose(goal, train) for goal in held_out for train in entry_goals), name
 
 
-def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):
+def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path, monkeypatch):
     """--checkpoints keeps the latest model and buffer; --resume goes on from it to a larger --steps, curves kept."""
-    benchmark = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), "--env", ENV_ID, "--algos", "elue"]
-    benchmark += ["--seeds", "1", "--jobs", "1", "--eval-every", "100", "--eval-tasks", "1", "--out", str(tmp_path)]
-    override = ["--override", 'elue={"learning_starts": 50}']
+    arguments = ["--env", ENV_ID, "--algos", "elue", "--seeds", "1", "--jobs", "1", "--eval-every", "100"]
+    arguments += ["--eval-tasks", "1", "--out", str(tmp_path)]
+    override = ["--override", 'elue={"learning_starts": 50, "initial_embedding_steps": 10}']
 
     def run(*extra: str) -> subprocess.CompletedProcess:
-        return subprocess.run([*benchmark, *extra], capture_output=True, text=True, timeout=300, check=False)
+        command = [sys.executable, str(ROOT / "benchmarks" / "sample_efficiency.py"), *arguments, *extra]
+        return subprocess.run(command, capture_output=True, text=True, timeout=300, check=False)
 
     first = run("--steps", "200", "--checkpoints", *override)
     assert first.returncode == 0, first.stderr[-3000:]
@@ -274,10 +276,13 @@ def test_sample_efficiency_resumes_a_run_from_its_checkpoint(tmp_path):
     names = sorted(path.name for path in (tmp_path / "checkpoints").iterdir())
     assert names == ["elue_seed0_200_steps.zip", "elue_seed0_200_steps_replay_buffer.pkl"]  # only the latest kept
 
-    refused = run("--steps", "300", "--resume", "--override", 'elue={"learning_starts": 60}')
-    assert refused.returncode != 0 and "resume a run with the arguments it was launched with" in refused.stderr
-    other_tasks = run("--steps", "300", "--resume", *override, "--env-kwargs", '{"num_train_tasks": 30}')
-    assert other_tasks.returncode != 0 and "env_kwargs" in other_tasks.stderr
+    # Refused before any run is built, so in process: the benchmark's main, as the command line calls it
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
+    benchmark = importlib.import_module("sample_efficiency")
+    with pytest.raises(ValueError, match="resume a run with the arguments it was launched with"):
+        benchmark.main([*arguments, "--steps", "300", "--resume", "--override", 'elue={"learning_starts": 60}'])
+    with pytest.raises(ValueError, match="env_kwargs"):
+        benchmark.main([*arguments, "--steps", "300", "--resume", *override, "--env-kwargs", '{"num_train_tasks": 30}'])
 
     resumed = run("--steps", "300", "--resume", *override)
     assert resumed.returncode == 0, resumed.stderr[-3000:]

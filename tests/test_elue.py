@@ -367,3 +367,18 @@ def test_learned_sac_entropy_replaces_the_bottleneck(tiny_elue, tmp_path):
     assert float(ELUE.load(tmp_path / "elue").log_action_ent_coef.detach().exp()) == pytest.approx(learned)
     with pytest.raises(ValueError, match="ent_coef must be None, a float"):
         tiny_elue(ent_coef="learned")
+
+
+def test_an_actor_pinned_at_the_action_bounds_is_logged(tiny_elue):
+    """train/action_saturation: the share of the deterministic policy's actions within 1 % of a bound."""
+    model = tiny_elue()
+    model.learn(100)
+    model.train(1, model.batch_size)
+    assert "train/action_saturation" in model.logger.name_to_value
+    assert model.logger.name_to_value["train/action_saturation"] < 0.5
+    last = [module for module in model.actor.net.head.modules() if isinstance(module, th.nn.Linear)][-1]
+    with th.no_grad():  # every pre-tanh mean at 20: tanh(20) is 1 to float precision
+        last.weight.zero_()
+        last.bias[: model.action_space.shape[0]] = 20.0
+    model.train(1, model.batch_size)
+    assert model.logger.name_to_value["train/action_saturation"] == 1.0

@@ -39,6 +39,7 @@ from sb3_elue.elue.policies import BeliefPolicy, NetworkBeliefs
 from sb3_elue.elue.training_beliefs import TrainingBeliefsMixin
 
 EMBEDDING_LOGS = ("embedding_loss", "reward_nll", "state_nll", "kl")  # the fields of EmbeddingLoss, as logged
+SATURATED_ACTION = 0.99  # |tanh(mean)| beyond this: train/action_saturation counts the action as pinned at a bound
 
 
 class UpdateNoise(NamedTuple):
@@ -481,6 +482,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
             assert pi.gaussian is not None
             actor_loss = actor_loss + losses.gaussian_l2_penalty(pi.gaussian, self.actor_l2_coef)
         logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
+        if pi_target.gaussian is not None:  # the deterministic policy's actions pinned at a bound: a collapse to see
+            mean_action = th.tanh(pi_target.gaussian.chunk(2, dim=-1)[0])
+            logged["action_saturation"] = (mean_action.abs() > SATURATED_ACTION).float().mean()
         if self._action_entropy_coef is not None:
             logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())
         if q_log_w is not None and v_log_w is not None:

@@ -30,8 +30,8 @@ from meta_algorithms import EPISODES_PER_TASK, EVAL_SEED
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.baselines.oracle import task_vector
-from sb3_elue.common.buffers import TaskBatch
 from sb3_elue.common.evaluation import evaluate_meta
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.demo import ENV_ID, POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
 from sb3_elue.elue.policies import BeliefPolicy
 from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv

@@ -11,7 +11,8 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.envs import MetaTaskEnv, make_meta_vec_env
 from sb3_elue.envs.point import PointGoalEnv
 

@@ -16,9 +16,9 @@ from tiny import ENV_ID, TINY
 from torch import nn
 
 from sb3_elue import ELUE, make_meta_vec_env
-from sb3_elue.common.buffers import TaskBatch
 from sb3_elue.common.fused_adam import fused_adam_step
 from sb3_elue.common.networks import EnsembleLinear
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import new_train_logs
 from sb3_elue.elue.embedding import embedding_loss, embedding_loss_of_rows
 from sb3_elue.elue.policies import NetworkBeliefs

@@ -3,7 +3,7 @@
 import numbers
 import warnings
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -12,6 +12,8 @@ from stable_baselines3.common.buffers import BaseBuffer, ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_elue.common.task_batch import TaskBatch
+from sb3_elue.common.trial_sampling import TrialSampling
 from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY
 
 try:
@@ -19,42 +21,6 @@ try:
     import psutil
 except ImportError:  # pragma: no cover
     psutil = None
-
-
-class TaskBatch(NamedTuple):
-    """
-    Transitions sampled per task, every tensor shaped ``[n_tasks, n_per_task, ...]``.
-
-    ``dones`` is ``done * (1 - timeout)``: a time-limit truncation is not a termination
-    (SB3's ``handle_timeout_termination`` semantics).
-    """
-
-    observations: th.Tensor
-    actions: th.Tensor
-    next_observations: th.Tensor
-    rewards: th.Tensor
-    dones: th.Tensor
-
-    def transitions(self) -> th.Tensor:
-        """c = (s, a, r, s') in the layout of MetaTaskEnv's ``transition``: ``[n_tasks, n_per_task, transition_dim]``."""
-        return join_transition(self.observations, self.actions, self.rewards, self.next_observations)
-
-    def merge_tasks(self) -> "TaskBatch":
-        """The same transitions as one flat batch, every tensor ``[n_tasks * n_per_task, ...]``."""
-        return TaskBatch(*(merge_task_axis(x) for x in self))
-
-
-def join_transition(state: th.Tensor, action: th.Tensor, reward: th.Tensor, next_state: th.Tensor) -> th.Tensor:
-    """
-    c = (s, a, r, s') flattened on the last axis as MetaTaskEnv's ``transition`` lays it out (the inverse of
-    ``sb3_elue.envs.meta_env.split_transition``); ``reward`` has a last axis of size 1.
-    """
-    return th.cat([state, action, reward, next_state], dim=-1)
-
-
-def merge_task_axis(x: th.Tensor) -> th.Tensor:
-    """[tasks, n, d] -> [tasks * n, d] (explicit sizes: d may be 0, e.g. an empty belief without embedding)."""
-    return x.reshape(x.shape[0] * x.shape[1], x.shape[-1])
 
 
 def _as_task_id(info: dict[str, Any], row: int) -> int:
@@ -82,7 +48,7 @@ def _as_task_id(info: dict[str, Any], row: int) -> int:
     return int(task_id)
 
 
-class MultiTaskReplayBuffer(ReplayBuffer):
+class MultiTaskReplayBuffer(TrialSampling, ReplayBuffer):
     """
     Replay buffer with one ring per task, for meta-RL: the RL loss samples uniformly over all stored transitions
     (:meth:`sample`, a drop-in for SB3's ``ReplayBuffer``), the task encoder samples context per task
@@ -395,108 +361,6 @@ class MultiTaskReplayBuffer(ReplayBuffer):
         keep = np.arange(n_per_task) < np.asarray(lengths).reshape(-1, 1)
         fields = self._gather(self._flat(slots[:, None], rows)[keep])
         return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
-
-    def sample_trial_prefixes(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
-        """
-        The first ``lengths[i]`` transitions of one stored trial of task i, the trial drawn uniformly among those
-        with at least ``n_per_task`` transitions stored from their start on: the contexts an online belief is built from
-        (the first k transitions of a trial, in order), as one flat batch in task order. A task with no such trial
-        (little data, or a buffer saved before trial starts were stored) gets uniform draws, as
-        :meth:`sample_task_prefixes`. Where trials are shorter than ``n_per_task``, or several envs run the same task at
-        once, a prefix runs on into the task's next rows: still that task's transitions. Finding the trial starts
-        scans each task's stored rows once per call (np.flatnonzero: 0.6 ms per 10^5 rows on this project's CPU): cheap at the
-        benchmarks' budgets, a cost to keep in mind with rings of millions of transitions.
-
-        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
-        :param n_per_task: the longest prefix asked for (>= max(lengths)), as in :meth:`sample_task_prefixes`
-        :param lengths: transitions kept per task, each in [0, n_per_task]
-        :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
-        """
-        slots = self._slots_of(task_ids)
-        rows = np.empty((len(slots), n_per_task), dtype=np.int64)
-        offsets = np.arange(n_per_task)
-        for i, slot in enumerate(slots):
-            size, position = int(self._sizes[slot]), int(self._positions[slot])
-            starts = np.flatnonzero(self._trial_starts[slot, :size])
-            # rows from each start to the newest one, inclusive (the ring's write position is just past the newest)
-            stored_from = (position - starts - 1) % self.buffer_size + 1
-            starts = starts[stored_from >= n_per_task]
-            if len(starts):
-                rows[i] = (starts[int(np.random.random() * len(starts))] + offsets) % self.buffer_size
-            else:
-                rows[i] = self._sample_rows(slots[i : i + 1], n_per_task)[0]
-        keep = offsets < np.asarray(lengths).reshape(-1, 1)
-        fields = self._gather(self._flat(slots[:, None], rows)[keep])
-        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
-
-    def sample_trial_windows(self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, lengths: np.ndarray) -> TaskBatch:
-        """
-        ``lengths[i]`` consecutive transitions of task i, in the order they were stored, from a start drawn
-        uniformly among the stored rows with ``n_per_task`` stored rows from it on: what a sliding-window online
-        belief holds at any step of a trial. A window may run from one trial into the task's next, as a sliding window
-        over a trial of several episodes does; a ring with fewer than ``n_per_task`` rows wraps round its own rows.
-
-        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
-        :param n_per_task: the longest window asked for (>= max(lengths))
-        :param lengths: transitions kept per task, each in [0, n_per_task]
-        :return: a :class:`TaskBatch` of tensors ``[sum(lengths), ...]`` on ``self.device``
-        """
-        slots = self._slots_of(task_ids)
-        sizes, positions = self._sizes[slots], self._positions[slots]
-        oldest = np.where(sizes == self.buffer_size, positions, 0)  # a full ring's oldest row is at its write position
-        starts = (np.random.random(len(slots)) * np.maximum(sizes - n_per_task + 1, 1)).astype(np.int64)
-        offsets = np.arange(n_per_task)
-        rows = (oldest[:, None] + (starts[:, None] + offsets) % sizes[:, None]) % self.buffer_size
-        keep = offsets < np.asarray(lengths).reshape(-1, 1)
-        fields = self._gather(self._flat(slots[:, None], rows)[keep])
-        return TaskBatch(*(th.as_tensor(x, device=self.device) for x in fields))
-
-    def sample_tasks_with_histories(
-        self, task_ids: Sequence[int] | np.ndarray, n_per_task: int, history: int
-    ) -> tuple[TaskBatch, th.Tensor, th.Tensor, th.Tensor]:
-        """
-        :meth:`sample_tasks`' draws (the same random numbers) and, for each drawn transition, the trial it was
-        collected in: what an online belief fixed after ``history`` transitions held when the transition's action
-        was chosen is the first min(t, ``history``) transitions of that trial, t the transition's step in it. Each
-        trial's first ``history`` rows are gathered once, however many of its transitions are drawn. A transition
-        whose trial start is no longer stored (the oldest trial of a full ring) gets t = 0.
-
-        :param task_ids: the tasks to sample from (repeats allowed), each must hold data
-        :param n_per_task: transitions per task
-        :param history: rows of each trial gathered from its start
-        :return: the batch ``[tasks, n_per_task, ...]``; the trials' first rows ``[trials, history, transition_dim]``
-            (rows past a trial's newest stored one are whatever the ring holds there: only the first t + 1 are
-            meaningful); the trial of each drawn transition and its step t in the trial, ``[tasks * n_per_task]``
-        """
-        slots = self._slots_of(task_ids)
-        rows = self._sample_rows(slots, n_per_task)
-        trial_starts = rows.copy()
-        steps = np.zeros(rows.shape, dtype=np.int64)
-        for i, slot in enumerate(slots):
-            position = int(self._positions[slot])
-            starts = np.flatnonzero(self._trial_starts[slot, : self._sizes[slot]])
-            if len(starts) == 0:
-                continue
-            # ages (rows written since; 0 = the newest) order the ring in time whether or not it has wrapped
-            age = (position - 1 - rows[i]) % self.buffer_size
-            start_ages = np.sort((position - 1 - starts) % self.buffer_size)
-            # a row's trial began at the youngest start no younger than the row itself
-            j = np.searchsorted(start_ages, age)
-            found = j < len(start_ages)
-            start_age = start_ages[np.minimum(j, len(start_ages) - 1)]
-            trial_starts[i] = np.where(found, (position - 1 - start_age) % self.buffer_size, rows[i])
-            steps[i] = np.where(found, start_age - age, 0)
-        keys, trial_of = np.unique(slots[:, None] * self.buffer_size + trial_starts, return_inverse=True)
-        slot_of_trial, start_of_trial = np.divmod(keys, self.buffer_size)
-        trial_rows = (start_of_trial[:, None] + np.arange(history)) % self.buffer_size
-        batch = self._gather(self._flat(slots[:, None], rows))
-        trials = self._gather(self._flat(slot_of_trial[:, None], trial_rows))
-        return (
-            TaskBatch(*(th.as_tensor(x, device=self.device) for x in batch)),
-            TaskBatch(*(th.as_tensor(x, device=self.device) for x in trials)).transitions(),
-            th.as_tensor(trial_of.reshape(-1), device=self.device),
-            th.as_tensor(steps.reshape(-1), device=self.device),
-        )
 
     def _sample_rows(self, slots: np.ndarray, n_per_task: int) -> np.ndarray:
         """Rows [len(slots), n_per_task] drawn uniformly with replacement within each slot's ring."""

@@ -20,13 +20,14 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecFrameStac
 from torch import nn
 
 from sb3_elue.common.adaptation import AdaptationMode, AdaptationResult, adapt, check_spaces
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.evaluation import Observation, train_task_draw
 from sb3_elue.common.fused_adam import fused_adam_step
 from sb3_elue.common.networks import BeliefActor, BeliefCritic, check_meta_observation_space
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.common.precision import AUTOCAST_DTYPES, warn_if_autocast_is_slow
 from sb3_elue.common.save_util import CheckpointMixin
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import TrainLogs, mean_train_logs, new_train_logs
 from sb3_elue.envs.meta_env import prior_observation
 

@@ -12,11 +12,12 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_elue.common import losses
 from sb3_elue.common.adaptation import AdaptationMode
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.evaluation import Observation
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_initial_actions
 from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
 from sb3_elue.common.precision import check_autocast
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
 from sb3_elue.elue.diagnostics import BeliefProbe, belief_diagnostics, belief_drift, belief_probe

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_elue.common.buffers import join_transition
+from sb3_elue.common.task_batch import join_transition
 from sb3_elue.elue.belief import update_belief_state
 from sb3_elue.envs.meta_env import NEW_TASK_KEY, OBSERVATION_KEY, TRANSITION_KEY, transition_dim
 

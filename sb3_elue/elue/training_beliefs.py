@@ -10,7 +10,8 @@ from collections.abc import Callable
 import numpy as np
 import torch as th
 
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch, merge_task_axis
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
+from sb3_elue.common.task_batch import TaskBatch, merge_task_axis
 from sb3_elue.elue.belief import history_beliefs
 from sb3_elue.elue.embedding import EmbeddingModel
 from sb3_elue.elue.options import ContextSizes, ContextSource, RLBeliefs, sample_contexts

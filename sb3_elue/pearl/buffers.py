@@ -7,7 +7,8 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
+from sb3_elue.common.task_batch import TaskBatch
 
 
 class PEARLReplayBuffer(MultiTaskReplayBuffer):

@@ -11,10 +11,11 @@ from stable_baselines3.common.type_aliases import GymEnv, Schedule
 
 from sb3_elue.common import losses
 from sb3_elue.common.adaptation import AdaptationMode, adaptation_modes
-from sb3_elue.common.buffers import MultiTaskReplayBuffer, TaskBatch
+from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.evaluation import Observation
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm
 from sb3_elue.common.networks import BeliefActor, BeliefCritic
+from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import TrainLogs
 from sb3_elue.pearl.buffers import PEARLReplayBuffer
 from sb3_elue.pearl.encoder import ProductOfGaussiansEncoder, sample_z

@@ -14,6 +14,9 @@ default: &ml1
   learning_starts: 10000  # our choice: random actions for about 33 trials of 300 steps, most of the 20 tasks
   batch_size: 256
   meta_batch_size: 16  # our choice (as PEARL): 16 tasks x 16 transitions per RL step
+  # The authors' update ratio (2,000 gradient steps per 6,400 env steps, about 0.31), at which every ML1 figure of
+  # docs/benchmarks.md is measured; at SB3's 1 reach-v3 scored lower at 50k (one seed: 449 against 663)
+  train_freq: 3
   tau: 0.005
   gamma: 0.99
   reward_scale: 5.0
@@ -72,6 +75,7 @@ sb3_elue/PointGoal-v0: &point
   gamma: 0.9
   batch_size: 128
   meta_batch_size: 8
+  train_freq: 1  # measured at SB3's one update per step (the ML1 ratio above is the authors' for Meta-World)
   max_context: 20
   policy_kwargs: "dict(net_arch=[64, 64], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64],
     representation_dim=16)"

@@ -290,3 +290,21 @@ def test_training_logs_the_diagnostics_and_is_unchanged_by_them():
         expected = {f"train/belief_{name}" for name in (*BELIEF_METRICS, "drift")}  # drift: from the 2nd interval on
         assert logged == (set() if interval is None else expected)
     assert th.equal(runs[None], runs[20])
+
+
+def test_policy_diagnostics_score_one_whole_episode_per_task() -> None:
+    spec = importlib.util.spec_from_file_location("policy_diagnostics", ROOT / "benchmarks" / "policy_diagnostics.py")
+    assert spec is not None and spec.loader is not None
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    episode_length = 12
+    env = make_meta_vec_env(ENV_ID, seed=0, task_sampling="cycle", episodes_per_task=1, max_episode_steps=episode_length)
+    model = ELUE("BeliefPolicy", env, seed=0, **TINY)
+    first, second = (benchmark.episode_diagnostics(model, env, samples=16, horizon=5) for _ in range(2))
+    for episode in (first, second):
+        assert episode["length"] == episode_length
+        # an untrained policy explores every dimension and holds none at a bound
+        assert min(episode["sampled_action_std"]) > 0.05
+        assert max(episode["saturated_share"]) < 0.5
+        assert episode["monte_carlo"] < 0  # PointGoal's rewards are minus distances
+    assert first["return"] != second["return"]  # the second episode is on the next task

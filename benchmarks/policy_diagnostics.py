@@ -4,11 +4,11 @@
         [--tasks T] [--samples S] [--horizon H] [--json OUT]
 
 One deterministic episode on each of the first ``--tasks`` train tasks in order (the env seeded once, the online
-belief built in the episode as at meta-test). Per episode: its return and success; the critic's min_j Q_j(s, b, a) and V(s, b), over the
-reward scale, against the discounted return that followed (Monte-Carlo), averaged over the first ``--horizon`` steps
-(the later steps' returns are cut by the episode's end); and, at the visited states and beliefs, the spread of the
-actions the collection policy samples there (``--samples`` draws of w and of pi2's noise: its exploration), per action
-dimension, with the share of the deterministic actions at a bound (beyond +/-0.99).
+belief built in the episode as at meta-test). Per episode: its return and success; the critic's min_j Q_j(s, b, a)
+and V(s, b), over the reward scale, against the discounted return that followed (Monte-Carlo), averaged over the
+first ``--horizon`` steps (the later steps' returns are cut by the episode's end); and, at the visited states and
+beliefs, the spread of the actions the collection policy samples there (``--samples`` draws of w and of pi2's noise:
+its exploration), per action dimension, with the share of the deterministic actions at a bound (beyond +/-0.99).
 
 A critic near the Monte-Carlo return on a policy that does not solve the task says the policy is in a local optimum
 its critic knows well; a critic far above it, that Q overestimates. A dimension whose sampled spread is near 0 and

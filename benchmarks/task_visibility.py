@@ -75,7 +75,8 @@ def main() -> None:
         shares = unexplained_share(states, tasks)
         n_varying = int((states.std(axis=0) > VARYING).sum())
         results[env_id] = {"num_tasks": len(states), "varying_state_dims": n_varying, "unexplained": shares}
-        cells = ", ".join(f"dim {dim}: {share:.3f}" for dim, share in shares.items()) or "none varies (the tasks differ in the state alone)"
+        cells = ", ".join(f"dim {dim}: {share:.3f}" for dim, share in shares.items())
+        cells = cells or "none varies (the tasks differ in the state alone)"
         print(f"{env_id:40s} {n_varying:18d}  {cells}")
     if args.out is not None:
         args.out.write_text(json.dumps(results, indent=1))

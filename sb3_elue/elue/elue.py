@@ -19,6 +19,7 @@ from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, Bel
 from sb3_elue.common.precision import check_autocast
 from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import TrainLogs
+from sb3_elue.elue.action_entropy import ActionEntropyMixin
 from sb3_elue.elue.adaptation import ELUE_ADAPTATION_MODES, AdaptedBeliefPolicy, fix_belief
 from sb3_elue.elue.diagnostics import BeliefProbe, belief_diagnostics, belief_drift, belief_probe
 from sb3_elue.elue.embedding import (
@@ -60,7 +61,7 @@ def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tenso
     return output.log_prob_w
 
 
-class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
+class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
     """
     ELUE: off-policy meta-RL with a permutation-invariant task embedding, trained as a conditional VAE on
     transitions sampled from each task's replay buffer (policy-independent), and belief-conditional actor, Q and V
@@ -327,31 +328,6 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
                 f"{max(self.max_context, per_task_batch)}, or lower max_context / batch_size."
             )
 
-    @property
-    def _action_entropy_coef(self) -> float | str | None:
-        """alpha of pi2's action entropy as set: action_ent_coef beside the bottleneck, or a learned ent_coef."""
-        return self.ent_coef if isinstance(self.ent_coef, str) else self.action_ent_coef
-
-    def _setup_action_entropy(self) -> None:
-        if self.action_ent_coef is not None and self.ent_coef is not None:
-            raise ValueError(
-                "ent_coef (SAC's entropy instead of the bottleneck) and action_ent_coef (SAC's entropy beside it) "
-                "cannot both be set: pick one."
-            )
-        coef = self._action_entropy_coef
-        if coef is None:
-            return
-        if isinstance(coef, str):
-            if not coef.startswith("auto"):
-                name = "ent_coef" if isinstance(self.ent_coef, str) else "action_ent_coef"
-                raise ValueError(f"{name} must be None, a float, 'auto' or 'auto_<initial value>', got {coef!r}.")
-            initial = float(coef.split("_")[1]) if "_" in coef else 1.0
-            self.target_action_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
-            self.log_action_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
-            self.action_ent_coef_optimizer = th.optim.Adam([self.log_action_ent_coef], lr=self.lr_schedule(1))
-        elif float(coef) < 0:
-            raise ValueError(f"action_ent_coef must be >= 0, got {coef}.")
-
     def _create_aliases(self) -> None:
         super()._create_aliases()
         self.embedding = self.policy.embedding
@@ -363,30 +339,14 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin):
         state_dicts, tensors = super()._get_torch_save_params()
         if self.use_embedding:
             state_dicts.append("embedding.optimizer")
-        if self.action_ent_coef_optimizer is None:
-            return state_dicts, tensors
-        return [*state_dicts, "action_ent_coef_optimizer"], [*tensors, "log_action_ent_coef"]
-
-    def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:
-        """alpha of pi2's action entropy (0 without it); learned ("auto"): one step of SB3's temperature loss first."""
-        if self._action_entropy_coef is None:
-            return 0.0
-        if self.log_action_ent_coef is None or self.action_ent_coef_optimizer is None:
-            return float(self._action_entropy_coef)
-        loss = -(self.log_action_ent_coef * (log_prob_a.detach() + self.target_action_entropy)).mean()
-        self.action_ent_coef_optimizer.zero_grad()
-        loss.backward()
-        self.action_ent_coef_optimizer.step()
-        return self.log_action_ent_coef.detach().exp()
+        return self._action_entropy_save_params(state_dicts, tensors)
 
     # -------------------------------------------------------------- training
     def _optimizers(self) -> list[th.optim.Optimizer]:
         optimizers = super()._optimizers()
         if self.embedding is not None:
             optimizers.append(self.embedding.optimizer)  # type: ignore[arg-type]
-        if self.action_ent_coef_optimizer is not None:
-            optimizers.append(self.action_ent_coef_optimizer)
-        return optimizers
+        return optimizers + self._action_entropy_optimizers()
 
     def _embedding_step(self, logs: TrainLogs) -> None:
         """

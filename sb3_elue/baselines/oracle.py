@@ -30,13 +30,14 @@ from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv, family_attribut
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 # The arguments of ELUE's that SB3's SAC takes as they are (the Oracle is trained at ELUE's RL settings).
-ORACLE_KEYS = ("learning_rate", "learning_starts", "gamma", "tau", "batch_size")
+ORACLE_KEYS = ("learning_rate", "learning_starts", "gamma", "tau", "batch_size", "train_freq", "gradient_steps")
 
 
 def oracle_hyperparams(elue_hyperparams: dict[str, Any]) -> dict[str, Any]:
     """
-    The Oracle's SAC arguments at ELUE's RL settings: its learning rate, learning starts, gamma, tau and batch size,
-    and the hidden layers of its pi, Q and V (``net_arch``; the embedding's arguments do not apply).
+    The Oracle's SAC arguments at ELUE's RL settings: its learning rate, learning starts, gamma, tau, batch size and
+    update ratio (``train_freq``, ``gradient_steps``), and the hidden layers of its pi, Q and V (``net_arch``; the
+    embedding's arguments do not apply).
 
     :param elue_hyperparams: ELUE's constructor arguments, e.g. ``sb3_elue.hyperparams.zoo_entry("elue", env_id)[0]``
     """

@@ -13,6 +13,7 @@ import yaml
 from gymnasium import spaces
 from rl_zoo3.utils import get_wrapper_class
 from sb3_contrib import RecurrentPPO
+from scripts import load_benchmark
 from stable_baselines3 import SAC
 from tiny import ENV_ID
 
@@ -239,12 +240,7 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
 def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
     """--env-kwargs over the zoo entry's: every algorithm's train env and its held-out env get them (PointGoal draws
     its test split after the train split, so both must know the train split's size)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("meta_algorithms", ROOT / "benchmarks" / "meta_algorithms.py")
-    assert spec is not None and spec.loader is not None
-    benchmark = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(benchmark)  # it imports only the library, so benchmarks/ need not be on sys.path
+    benchmark = load_benchmark("meta_algorithms")
     model = benchmark.ALGOS["noemb"].build(ENV_ID, 0, "zoo", {"num_train_tasks": 7}, learning_starts=10)
     train_goals = unwrap_meta_env(model.env.envs[0]).tasks
     assert len(train_goals) == 7

@@ -1,13 +1,12 @@
 """belief_diagnostics (sb3_elue/elue/diagnostics.py) and its CLI benchmarks/belief_diagnostics.py."""
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch as th
+from scripts import load_benchmark
 from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
@@ -22,7 +21,6 @@ from sb3_elue.elue.diagnostics import (
 from sb3_elue.elue.embedding import embedding_loss
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
-ROOT = Path(__file__).resolve().parents[1]
 
 # The behavioural check's embedding: TINY's RL networks, the demo's encoder and decoders and context. With TINY's
 # own (max_context 8, f and g [32]) the posterior collapses to the prior within 1000 steps on random-action data.
@@ -46,11 +44,7 @@ def parameters(model: ELUE) -> th.Tensor:
 
 
 def load_cli():
-    spec = importlib.util.spec_from_file_location("belief_diagnostics_cli", ROOT / "benchmarks" / "belief_diagnostics.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("belief_diagnostics")
 
 
 @pytest.fixture(scope="module")
@@ -293,10 +287,7 @@ def test_training_logs_the_diagnostics_and_is_unchanged_by_them():
 
 
 def test_policy_diagnostics_score_one_whole_episode_per_task() -> None:
-    spec = importlib.util.spec_from_file_location("policy_diagnostics", ROOT / "benchmarks" / "policy_diagnostics.py")
-    assert spec is not None and spec.loader is not None
-    benchmark = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(benchmark)
+    benchmark = load_benchmark("policy_diagnostics")
     episode_length = 12
     env = make_meta_vec_env(ENV_ID, seed=0, task_sampling="cycle", episodes_per_task=1, max_episode_steps=episode_length)
     model = ELUE("BeliefPolicy", env, seed=0, **TINY)

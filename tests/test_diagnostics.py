@@ -21,7 +21,6 @@ from sb3_elue.elue.diagnostics import (
 from sb3_elue.elue.embedding import embedding_loss
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
-
 # The behavioural check's embedding: TINY's RL networks, the demo's encoder and decoders and context. With TINY's
 # own (max_context 8, f and g [32]) the posterior collapses to the prior within 1000 steps on random-action data.
 EMBEDDING = dict(

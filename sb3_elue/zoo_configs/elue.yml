@@ -42,9 +42,9 @@ sb3_elue/ML1-basketball-v3: &ml1-task
   env_kwargs:
     num_tasks: 20  # the paper's 20 train tasks per run (the test split has 50; its factory takes the first 20)
   # our choice, measured (docs/benchmarks.md, "To 100k: the combination with L2"): PointGoal's in-trial belief
-  # training with the authors' L2 on pi2's Gaussian learns reach-v3 and window-open in every seed by 100k; against
-  # the paper's belief training (the default above), reach-v3 858 +/- 123 against 734 +/- 100 (success 0.25 against
-  # 0.15), window-open success 0.79 against 0.70 (return 425 against 472)
+  # training with the authors' L2 on pi2's Gaussian learns reach-v3 and window-open in every seed by 100k (L2: a
+  # faster start on window-open); against the paper's belief training (the default above), reach-v3 858 +/- 123
+  # against 734 +/- 100 (success 0.25 against 0.15), window-open success 0.79 against 0.70 (return 425 against 472)
   rl_beliefs: mixed
   embedding_context_source: trajectory
   embedding_target: held_out

@@ -18,7 +18,8 @@ import gymnasium as gym
 import numpy as np
 
 import sb3_elue  # noqa: F401  (registers the families)
-from sb3_elue.envs.meta_env import OBSERVATION_KEY, family_attribute
+from sb3_elue.baselines.oracle import task_vector
+from sb3_elue.envs.meta_env import OBSERVATION_KEY
 
 VARYING = 1e-6  # a dimension whose std across tasks is below this is the same in every task
 
@@ -29,14 +30,12 @@ def first_states_and_tasks(env_id: str, num_tasks: int | None, split: str) -> tu
     env = gym.make(env_id, split=split, task_sampling="cycle", episodes_per_task=1, **kwargs)
     meta = env.unwrapped
     num_tasks = len(meta.task_ids)
-    task_vector = family_attribute(meta, "current_task_vector")
-    if task_vector is None:
-        raise ValueError(f"{env_id} has no current_task_vector(): its task cannot be compared with its state.")
+    vector = task_vector(meta)  # the Oracle's: a clear error for a family without a task vector
     states, tasks = [], []
     for k in range(num_tasks):
         obs, _ = env.reset(seed=k)
         states.append(np.asarray(obs[OBSERVATION_KEY], dtype=np.float64))
-        tasks.append(np.asarray(task_vector(), dtype=np.float64))
+        tasks.append(np.asarray(vector.fn(meta), dtype=np.float64))
     env.close()
     return np.array(states), np.array(tasks)
 

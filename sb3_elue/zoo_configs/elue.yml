@@ -44,7 +44,8 @@ sb3_elue/ML1-basketball-v3: &ml1-task
   # our choice, measured (docs/benchmarks.md, "To 100k: the combination with L2"): PointGoal's in-trial belief
   # training with the authors' L2 on pi2's Gaussian learns reach-v3 and window-open in every seed by 100k (L2: a
   # faster start on window-open); against the paper's belief training (the default above), reach-v3 858 +/- 123
-  # against 734 +/- 100 (success 0.25 against 0.15), window-open success 0.79 against 0.70 (return 425 against 472)
+  # against 734 +/- 100 (3 seeds each; 831 +/- 111 over 5), success 0.25 against 0.15, window-open success 0.79
+  # against 0.70 (return 425 against 472)
   rl_beliefs: mixed
   embedding_context_source: trajectory
   embedding_target: held_out

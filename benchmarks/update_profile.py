@@ -5,17 +5,20 @@
     python benchmarks/update_profile.py --ops 25         # and torch.profiler's table of ELUE's heaviest ops
     python benchmarks/update_profile.py --autocast bf16 --batch-size 5120 --meta-batch-size 20 --steps 20
     python benchmarks/update_profile.py --compile        # and the update's losses under torch.compile
+    python benchmarks/update_profile.py --elue-kwargs '{"rl_beliefs": "mixed"}'   # any ELUE options
 
-Phases (nested: the RL step contains the beliefs and the network update, which contains the losses' forward pass
-and the backward pass with the Adam step and the Polyak average): the embedding step (averaged over all updates, so
-at its default frequency: its own backward and Adam step included), the RL step, the context beliefs of the RL
-step, the network update, its forward and its backward + Adam + Polyak. Then the floating-point work of one update
-of each (torch's FlopCounterMode), which bounds the update-speed ratio when the matmuls dominate. ``--compile``
-sets ``ELUE(compile_update=True)`` (the RL losses and the embedding loss under ``torch.compile``, their backward
-compiled with them by AOTAutograd) and reports the compile time and its ms per update.
+Phases (nested: the RL step contains its meta-batch with the beliefs and the network update, which contains the
+losses' forward pass and the backward pass with the Adam step and the Polyak average): the embedding step (averaged
+over all updates, so at its default frequency: its own backward and Adam step included), the RL step, the meta-batch
+of the tasks with history beliefs (``rl_beliefs`` "history", or half of "mixed") and of those with context beliefs
+(the context beliefs themselves inside it), the network update, its forward and its backward + Adam + Polyak. Then
+the floating-point work of one update of each (torch's FlopCounterMode), which bounds the update-speed ratio when the
+matmuls dominate. ``--compile`` sets ``ELUE(compile_update=True)`` (the RL losses and the embedding loss under
+``torch.compile``, their backward compiled with them by AOTAutograd) and reports the compile time and its ms per update.
 """
 
 import argparse
+import json
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -28,7 +31,9 @@ from torch.utils.flop_counter import FlopCounterMode
 PHASES = {
     "_embedding_step": "embedding step",
     "_rl_step": "RL step",
-    "_training_beliefs": "  context beliefs",
+    "_history_meta_batch": "  history beliefs' batch",
+    "_context_meta_batch": "  context beliefs' batch",
+    "_training_beliefs": "    context beliefs",
     "update_networks": "  network update",
     "_update_losses": "    forward (losses)",
     "_apply_update": "    backward + Adam + Polyak",
@@ -85,11 +90,14 @@ def main() -> None:
     parser.add_argument("--autocast", choices=["bf16"], default=None, help="ELUE(autocast=...) (SAC stays fp32)")
     parser.add_argument("--ops", type=int, default=0, help="also print the profiler's table of this many ops")
     parser.add_argument("--compile", action="store_true", help="also time ELUE with compile_update=True")
+    parser.add_argument(
+        "--elue-kwargs", type=json.loads, default=None, help='JSON dict of ELUE arguments, e.g. \'{"rl_beliefs": "mixed"}\''
+    )
     add_timing_arguments(parser)
     args = parser.parse_args()
     clock = apply_timing_arguments(parser, args)
 
-    sac, elue = collected_models(args.batch_size, args.collect, args.device, args.meta_batch_size)
+    sac, elue = collected_models(args.batch_size, args.collect, args.device, args.meta_batch_size, args.elue_kwargs)
     if args.autocast:
         elue.autocast = args.autocast
     for model in (sac, elue):
@@ -112,7 +120,7 @@ def main() -> None:
 
     print(
         f"device={elue.device} batch={args.batch_size} meta_batch={args.meta_batch_size} autocast={args.autocast} "
-        f"threads={th.get_num_threads()} clock={args.clock}"
+        f"threads={th.get_num_threads()} clock={args.clock} elue_kwargs={args.elue_kwargs or {}}"
     )
     print(f"ms per update, over {args.steps} updates:")
     print(f"{'ELUE update':28s} {1000 * elue_total / args.steps:7.2f}")

@@ -48,7 +48,8 @@ def main() -> None:
     th.set_num_threads(args.threads)
 
     env = make_meta_vec_env(ENV_ID, seed=0)
-    model = ELUE("BeliefPolicy", env, seed=0, policy_kwargs=dict(online_belief_limit=None))
+    # never frozen: training on the online beliefs (the default rl_beliefs) needs a frozen one, so the paper's
+    model = ELUE("BeliefPolicy", env, seed=0, rl_beliefs="context", policy_kwargs=dict(online_belief_limit=None))
     obs = env.reset()
     obs["new_task"][:] = 0.0
     one, many = fold(model, obs, 1), fold(model, obs, args.transitions)

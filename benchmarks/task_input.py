@@ -33,12 +33,12 @@ from sb3_elue.baselines.oracle import task_vector
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.demo import ENV_ID, POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
+from sb3_elue.elue.options import PAPER_BELIEF_TRAINING
 from sb3_elue.elue.policies import BeliefPolicy
 from sb3_elue.envs.meta_env import OBSERVATION_KEY, MetaTaskEnv
 from sb3_elue.envs.vec_env import unwrap_meta_env
 
 AGENTS = ("belief", "task_as_belief", "task_in_state")
-BELIEF_OPTIONS = ("rl_beliefs", "embedding_context_source", "embedding_target")  # the zoo entry's, for the encoder
 
 
 class TaskInState(gym.ObservationWrapper):
@@ -96,8 +96,8 @@ def build(
     """
     hyperparams = dict(POINT_GOAL_HYPERPARAMS)
     env_kwargs = {**POINT_GOAL_ENV_KWARGS, **(env_kwargs or {})}
-    if agent != "belief":  # the task agents have no encoder to train or beliefs to choose
-        hyperparams = {key: value for key, value in hyperparams.items() if key not in BELIEF_OPTIONS}
+    if agent != "belief":  # the task agents have no encoder to train, nor online beliefs to train on
+        hyperparams.update(PAPER_BELIEF_TRAINING)
     if agent == "task_in_state":
 
         def factory(**kwargs: Any) -> gym.Env:

@@ -175,7 +175,8 @@ def test_meta_world_adapter_runs_metalearning_evaluation():
     from metaworld.evaluation import metalearning_evaluation
 
     ours = make_meta_vec_env("sb3_elue/ML1-reach-v3", num_tasks=2, max_episode_steps=20)
-    kwargs = {**TINY, "learning_starts": 20, "policy_kwargs": {**TINY["policy_kwargs"], "online_belief_limit": None}}
+    policy_kwargs = {**TINY["policy_kwargs"], "online_belief_limit": None}
+    kwargs = {**TINY, "learning_starts": 20, "rl_beliefs": "context", "policy_kwargs": policy_kwargs}
     model = ELUE("BeliefPolicy", ours, seed=0, **kwargs)
     envs = gym.make_vec("Meta-World/ML1-test", env_name="reach-v3", meta_batch_size=2, max_episode_steps=20, seed=0)
     agent = MetaWorldAgent(model)

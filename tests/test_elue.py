@@ -15,6 +15,7 @@ from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.train_logs import new_train_logs
+from sb3_elue.elue import PAPER_BELIEF_TRAINING
 from sb3_elue.envs import NEW_TASK_KEY, TRANSITION_KEY
 
 
@@ -32,7 +33,7 @@ def test_predict_state_is_the_belief_sum_and_count(tiny_elue):
 
 
 def test_belief_accumulates_from_state_and_resets_on_new_task(tiny_elue):
-    model = tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "online_belief_limit": None})
+    model = tiny_elue(rl_beliefs="context", policy_kwargs={**TINY["policy_kwargs"], "online_belief_limit": None})
     vec = make_meta_vec_env(ENV_ID, n_envs=1, seed=0, episodes_per_task=2)
     obs, state = vec.reset(), None
     counts = []
@@ -61,7 +62,8 @@ def test_belief_is_fixed_after_the_online_limit(tiny_elue):
 def test_sliding_window_belief_is_the_encoder_on_the_last_transitions(tiny_elue):
     """With online_belief_window, the running belief equals encoding the window's transitions afresh (O(1) steps)."""
     window = 7
-    model = tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "online_belief_limit": window, "online_belief_window": True})
+    policy_kwargs = {**TINY["policy_kwargs"], "online_belief_limit": window, "online_belief_window": True}
+    model = tiny_elue(rl_beliefs="context", policy_kwargs=policy_kwargs)  # history beliefs need a frozen belief
     encoder = model.policy.encoder
     vec = make_meta_vec_env(ENV_ID, n_envs=1, seed=0, episodes_per_task=3)
     obs, state, seen, longest = vec.reset(), None, [], 0
@@ -170,7 +172,8 @@ SAMPLER_OF_SOURCE = {"buffer": "sample_task_prefixes", "trajectory": "sample_tri
     ],
 )
 def test_training_contexts_come_from_the_source_asked_for(tiny_elue, context_source, embedding_target):
-    model = tiny_elue(context_source=context_source, embedding_target=embedding_target)
+    # the paper's belief training, so that every context comes from context_source
+    model = tiny_elue(**{**PAPER_BELIEF_TRAINING, "context_source": context_source, "embedding_target": embedding_target})
     buffer, calls = model.replay_buffer, dict.fromkeys(SAMPLER_OF_SOURCE.values(), 0)
 
     def counted(name):

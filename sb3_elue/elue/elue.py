@@ -68,7 +68,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
     trained like SAC (v1, with a V network) with an information bottleneck instead of the action entropy.
 
     Paper: "Off-Policy Meta-Reinforcement Learning Based on Feature Embedding Spaces", Imagawa, Hiraoka, Tsuruoka.
-    Defaults follow the authors' public configuration for ML1 where it is known (see docs/algorithm.md).
+    Defaults follow the authors' public configuration for ML1 where it is known, except the belief training (where
+    the embedding step's contexts come from, what its decoders reconstruct, the beliefs pi, Q and V train on), which
+    is ours and measured (docs/algorithm.md, "Defaults and where they come from").
 
     :param policy: the policy model ("BeliefPolicy")
     :param env: a task-sampling env (``sb3_elue.make_meta_vec_env`` or a registered ``sb3_elue/<name>`` id)
@@ -99,9 +101,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
     :param embedding_reduction: ``"mean"`` (the authors' code: per transition, per state dimension, KL per latent
         dimension; the default) or ``"sum"`` (the paper's eq.: log-likelihoods summed over the context and the state
         dimensions, which gives an over-confident belief where states are large, docs/algorithm.md)
-    :param embedding_target: what the decoders reconstruct: ``"context"`` (the context's own transitions, the paper) or
-        ``"held_out"`` (as many other transitions of the same task, drawn afresh and uniformly from its whole buffer,
-        also with ``context_source="trajectory"``)
+    :param embedding_target: what the decoders reconstruct: ``"held_out"`` (the default, ours: as many other
+        transitions of the same task, drawn afresh and uniformly from its whole buffer, also with trajectory contexts)
+        or ``"context"`` (the context's own transitions, the paper)
     :param context_sizes: how many transitions the training contexts hold: ``"uniform"`` (the default: k uniform in
         [1, ``max_context``] per task and step, so that beliefs from few transitions, as at the start of a trial, are
         trained on) or ``"max"`` (the authors' code: always ``max_context`` for the embedding step and
@@ -112,18 +114,18 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         so that pi, Q and V train on the beliefs they meet at meta-test), ``"window"`` (k consecutive stored
         transitions of the task from anywhere in a trial: what a sliding-window online belief holds,
         ``policy_kwargs=dict(online_belief_window=True)``)
-    :param embedding_context_source: where the embedding step's contexts come from, if not from
-        ``context_source`` (None, the default): e.g. ``"trajectory"`` with ``embedding_target="held_out"`` trains the
-        encoder to read trial prefixes, the online belief's contexts, while pi, Q and V keep learning on the beliefs
-        of buffer draws
-    :param rl_beliefs: the beliefs pi, Q and V train on: ``"context"`` (the default, the paper: b from a context
-        drawn as ``context_source`` and ``context_sizes`` say, shared by the task's transitions of the meta-batch, and
-        b' with the transition added) or ``"history"`` (each transition's own online belief, the one its action was
-        chosen under: the first min(t, ``online_belief_limit``) transitions of its trial, t its step in the trial,
-        and b' with one more; the beliefs met at meta-test, and values that count what a step reveals of the task)
-        or ``"mixed"`` (history beliefs for half of each meta-batch's tasks, ``meta_batch_size // 2``, context beliefs
-        for the rest). ``"history"`` and ``"mixed"`` need the online belief fixed after ``online_belief_limit``
-        transitions (no sliding window)
+    :param embedding_context_source: where the embedding step's contexts come from: ``"trajectory"`` (the default,
+        ours: with ``embedding_target="held_out"`` it trains the encoder to read trial prefixes, the online belief's
+        contexts, while pi, Q and V keep learning on the beliefs of ``context_source``'s draws), another of
+        ``context_source``'s values, or None (as ``context_source``, the paper)
+    :param rl_beliefs: the beliefs pi, Q and V train on: ``"context"`` (the paper: b from a context drawn as
+        ``context_source`` and ``context_sizes`` say, shared by the task's transitions of the meta-batch, and b' with
+        the transition added), ``"history"`` (each transition's own online belief, the one its action was chosen
+        under: the first min(t, ``online_belief_limit``) transitions of its trial, t its step in the trial, and b'
+        with one more; the beliefs met at meta-test, and values that count what a step reveals of the task) or
+        ``"mixed"`` (the default, ours: history beliefs for half of each meta-batch's tasks, ``meta_batch_size //
+        2``, context beliefs for the rest). ``"history"`` and ``"mixed"`` need the online belief fixed after
+        ``online_belief_limit`` transitions (no sliding window)
     :param bottleneck_coef: beta, the bottleneck coefficient; a float for pi, Q and V alike or a dict with keys
         ``pi``, ``qf``, ``vf``
     :param ent_coef: None (default) uses the bottleneck; a float replaces it by SAC's action entropy with that
@@ -133,7 +135,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         entropy with that coefficient to the bottleneck's terms (actor loss and V target), ``"auto"`` (or ``"auto_0.1"``
         for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
     :param actor_l2_coef: weight of an L2 penalty on pi2's Gaussian, coef * (E[mean^2] + E[log_std^2]) before tanh,
-        in the actor loss (0, the default and the paper; the authors' code adds it with 1e-3)
+        in the actor loss (1e-3, the default and the authors' code; 0 is the paper)
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
     :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
@@ -198,15 +200,15 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         initial_embedding_steps: int = 500,
         kl_weight: float = 0.1,
         embedding_reduction: EmbeddingReduction = "mean",
-        embedding_target: EmbeddingTarget = "context",
+        embedding_target: EmbeddingTarget = "held_out",
         context_sizes: ContextSizes = "uniform",
         context_source: ContextSource = "buffer",
-        embedding_context_source: ContextSource | None = None,
-        rl_beliefs: RLBeliefs = "context",
+        embedding_context_source: ContextSource | None = "trajectory",
+        rl_beliefs: RLBeliefs = "mixed",
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
-        actor_l2_coef: float = 0.0,
+        actor_l2_coef: float = 1e-3,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
         max_grad_norm: float | None = None,
@@ -315,7 +317,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
                 f"rl_beliefs={self.rl_beliefs!r} trains on the online belief fixed after online_belief_limit transitions, but "
                 f"the policy's online belief is {'a sliding window' if window else 'never fixed'} "
                 f"(policy_kwargs online_belief_limit={limit}, online_belief_window={window}): set online_belief_limit "
-                'to an integer and online_belief_window=False, or use rl_beliefs="context".'
+                'to an integer and online_belief_window=False, or pass rl_beliefs="context" (the default is "mixed").'
             )
 
     def _check_buffer_size(self) -> None:

@@ -19,6 +19,9 @@ CONTEXT_SOURCES = ("buffer", "trajectory", "window")
 # transition was collected under, or the one for half of a meta-batch's tasks and the other for the rest
 RLBeliefs = Literal["context", "history", "mixed"]
 RL_BELIEFS = ("context", "history", "mixed")
+# The paper's belief training as ELUE arguments (the defaults are ours: docs/algorithm.md): the encoder and pi, Q and
+# V on the beliefs of buffer draws, the decoders reconstructing the context itself
+PAPER_BELIEF_TRAINING = {"rl_beliefs": "context", "embedding_context_source": None, "embedding_target": "context"}
 # The buffer's sampler of each source: the first lengths[i] of n_per_task transitions of task i, as flat rows
 _SAMPLER_OF_SOURCE = {
     "buffer": "sample_task_prefixes",

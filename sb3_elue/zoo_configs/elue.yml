@@ -5,7 +5,9 @@
 # are ELUE's constructor arguments; env_kwargs go to the env factory (gym.make).
 
 # The paper's ML1 setting; the zoo's fallback for any env id not listed here (e.g. the other 44 ML1 tasks, whose
-# factory already defaults to 20 train tasks, or your own MetaTaskEnv).
+# factory already defaults to 20 train tasks, or your own MetaTaskEnv). The belief training (rl_beliefs,
+# embedding_context_source, embedding_target) and actor_l2_coef are not listed: every entry gets the constructor's
+# defaults (ours, measured: docs/algorithm.md, "Defaults and where they come from") unless it says otherwise.
 default: &ml1
   n_timesteps: !!float 3e6  # the paper's ML1 curves run to about 3 million steps
   policy: BeliefPolicy
@@ -41,15 +43,9 @@ sb3_elue/ML1-basketball-v3: &ml1-task
   <<: *ml1
   env_kwargs:
     num_tasks: 20  # the paper's 20 train tasks per run (the test split has 50; its factory takes the first 20)
-  # our choice, measured (docs/benchmarks.md, "To 100k: the combination with L2"): PointGoal's in-trial belief
-  # training with the authors' L2 on pi2's Gaussian learns reach-v3 and window-open in every seed by 100k (L2: a
-  # faster start on window-open); against the paper's belief training (the default above), reach-v3 858 +/- 123
-  # against 734 +/- 100 (3 seeds each; 831 +/- 111 over 5), success 0.25 against 0.15, window-open success 0.79
-  # against 0.70 (return 425 against 472)
-  rl_beliefs: mixed
-  embedding_context_source: trajectory
-  embedding_target: held_out
-  actor_l2_coef: 0.001
+  # The belief training and L2 are the constructor's defaults (in-trial belief training, the authors' L2 on pi2's
+  # Gaussian), chosen on these entries first (docs/benchmarks.md, "To 100k: the combination with L2": reach-v3 858
+  # +/- 123 against the paper's belief training's 734 +/- 100 at 100k, window-open success 0.79 against 0.70)
 sb3_elue/ML1-dial-turn-v3:
   <<: *ml1-task
 sb3_elue/ML1-pick-place-v3:
@@ -88,13 +84,11 @@ sb3_elue/PointGoal-v0: &point
   max_context: 20
   policy_kwargs: "dict(net_arch=[64, 64], encoder_arch=dict(f=[64], g=[64]), decoder_arch=[64, 64],
     representation_dim=16)"
-  # our choice, measured (docs/benchmarks.md, "What the belief gives pi"): with 200 train goals in place of PEARL's
-  # 40 the belief codes the goal instead of labelling 40 tasks, and training the encoder on trial prefixes and half
-  # of pi, Q and V on the beliefs the transitions were collected under pays once it does (first episode at 20k
-  # -6.9 +/- 0.3 against -11.5 +/- 2.3 with the paper's settings and 40 goals)
-  rl_beliefs: mixed
-  embedding_context_source: trajectory
-  embedding_target: held_out
+  # our choice, measured (docs/benchmarks.md, "What the belief gives pi"): with 200 train goals (below) in place of
+  # PEARL's 40 the belief codes the goal instead of labelling 40 tasks, and the in-trial belief training (the
+  # constructor's default) pays once it does (first episode at 20k -6.9 +/- 0.3 against -11.5 +/- 2.3 with the
+  # paper's belief training and 40 goals)
+  actor_l2_coef: 0.0  # measured without the authors' L2 (the constructor's default is 1e-3)
   env_kwargs:
     num_train_tasks: 200  # the test split is drawn after the train split: meta-test with the same num_train_tasks
 

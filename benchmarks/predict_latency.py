@@ -48,7 +48,7 @@ def main() -> None:
     th.set_num_threads(args.threads)
 
     env = make_meta_vec_env(ENV_ID, seed=0)
-    # never frozen: training on the online beliefs (the default rl_beliefs) needs a frozen one, so the paper's
+    # a never-frozen belief rules out the default rl_beliefs, whose history beliefs need a frozen one: the paper's
     model = ELUE("BeliefPolicy", env, seed=0, rl_beliefs="context", policy_kwargs=dict(online_belief_limit=None))
     obs = env.reset()
     obs["new_task"][:] = 0.0

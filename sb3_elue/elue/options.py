@@ -1,5 +1,6 @@
 """The values ELUE's training-context and embedding options take, and the checks of its constructor's arguments."""
 
+from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
@@ -21,7 +22,9 @@ RLBeliefs = Literal["context", "history", "mixed"]
 RL_BELIEFS = ("context", "history", "mixed")
 # The paper's belief training as ELUE arguments (the defaults are ours: docs/algorithm.md): the encoder and pi, Q and
 # V on the beliefs of buffer draws, the decoders reconstructing the context itself
-PAPER_BELIEF_TRAINING = {"rl_beliefs": "context", "embedding_context_source": None, "embedding_target": "context"}
+PAPER_BELIEF_TRAINING = MappingProxyType(
+    {"rl_beliefs": "context", "embedding_context_source": None, "embedding_target": "context"}
+)
 # The buffer's sampler of each source: the first lengths[i] of n_per_task transitions of task i, as flat rows
 _SAMPLER_OF_SOURCE = {
     "buffer": "sample_task_prefixes",

@@ -360,6 +360,21 @@ def test_action_entropy_beside_the_bottleneck_is_learned_saved_and_checked(tiny_
         tiny_elue(action_ent_coef="learned")
 
 
+def test_target_entropy_sets_where_the_learned_alpha_goes(tiny_elue, tmp_path):
+    default = tiny_elue(action_ent_coef="auto_0.5")
+    assert default.target_action_entropy == -float(default.action_space.shape[0]), "'auto' is SB3's -dim(A)"
+    alphas = {}
+    for target in (-100.0, 100.0):
+        model = tiny_elue(action_ent_coef="auto_0.5", target_entropy=target)
+        model.learn(150)
+        alphas[target] = float(model.log_action_ent_coef.detach().exp())
+    assert alphas[-100.0] < 0.5 < alphas[100.0], "alpha falls under an unreachably low target, rises under a high one"
+    model.save(tmp_path / "elue")
+    assert ELUE.load(tmp_path / "elue").target_action_entropy == 100.0
+    with pytest.raises(ValueError, match="target_entropy must be 'auto' or a float"):
+        tiny_elue(action_ent_coef="auto", target_entropy="low")
+
+
 def test_learned_sac_entropy_replaces_the_bottleneck(tiny_elue, tmp_path):
     model = tiny_elue(ent_coef="auto_0.5")
     assert not model.actor.net.use_bottleneck and model.betas == {"pi": 0.0, "qf": 0.0, "vf": 0.0}

@@ -13,6 +13,7 @@ class ActionEntropyMixin:
 
     ent_coef: float | str | None
     action_ent_coef: float | str | None
+    target_entropy: float | str
     action_space: spaces.Space
     device: th.device
     lr_schedule: Schedule
@@ -39,11 +40,19 @@ class ActionEntropyMixin:
                 name = "ent_coef" if isinstance(self.ent_coef, str) else "action_ent_coef"
                 raise ValueError(f"{name} must be None, a float, 'auto' or 'auto_<initial value>', got {coef!r}.")
             initial = float(coef.split("_")[1]) if "_" in coef else 1.0
-            self.target_action_entropy = -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+            self.target_action_entropy = self._resolved_target_entropy()
             self.log_action_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
             self.action_ent_coef_optimizer = th.optim.Adam([self.log_action_ent_coef], lr=self.lr_schedule(1))
         elif float(coef) < 0:
             raise ValueError(f"action_ent_coef must be >= 0, got {coef}.")
+
+    def _resolved_target_entropy(self) -> float:
+        """SAC's target entropy of pi2's actions: ``"auto"`` is -dim(action space), as in SB3's SAC."""
+        if self.target_entropy == "auto":
+            return -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        if isinstance(self.target_entropy, str):
+            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}.")
+        return float(self.target_entropy)
 
     def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:
         """alpha of pi2's action entropy (0 without it); learned ("auto"): one step of SB3's temperature loss first."""

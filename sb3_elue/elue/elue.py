@@ -133,7 +133,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         learns that coefficient as SB3's SAC does (SAC v1, with ELUE's V network and belief)
     :param action_ent_coef: None (default, the paper): pi2's actions get no entropy term; a float adds SAC's action
         entropy with that coefficient to the bottleneck's terms (actor loss and V target), ``"auto"`` (or ``"auto_0.1"``
-        for an initial value) learns it as SB3's SAC does, towards an entropy of -dim(action space)
+        for an initial value) learns it as SB3's SAC does, towards ``target_entropy``
+    :param target_entropy: the entropy of pi2's actions that a learned ``action_ent_coef`` or ``ent_coef`` aims
+        at: ``"auto"`` (default, SB3's SAC) is -dim(action space); a lower float lets the actions saturate more
     :param actor_l2_coef: weight of an L2 penalty on pi2's Gaussian, coef * (E[mean^2] + E[log_std^2]) before tanh,
         in the actor loss (1e-3, the default and the authors' code; 0 is the paper)
     :param reward_scale: rewards are multiplied by this in the Q target
@@ -208,6 +210,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         bottleneck_coef: float | dict[str, float] = 0.01,
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
+        target_entropy: float | str = "auto",
         actor_l2_coef: float = 1e-3,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
@@ -271,6 +274,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         self.bottleneck_coef = bottleneck_coef
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
+        self.target_entropy = target_entropy
         self.actor_l2_coef = actor_l2_coef
         self.log_action_ent_coef: th.Tensor | None = None
         self.action_ent_coef_optimizer: th.optim.Adam | None = None

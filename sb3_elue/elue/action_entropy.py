@@ -27,6 +27,9 @@ class ActionEntropyMixin:
         return self.ent_coef if isinstance(self.ent_coef, str) else self.action_ent_coef
 
     def _setup_action_entropy(self) -> None:
+        self.log_action_ent_coef = None
+        self.action_ent_coef_optimizer = None
+        self.target_action_entropy = 0.0
         if self.action_ent_coef is not None and self.ent_coef is not None:
             raise ValueError(
                 "ent_coef (SAC's entropy instead of the bottleneck) and action_ent_coef (SAC's entropy beside it) "

@@ -276,9 +276,6 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         self.action_ent_coef = action_ent_coef
         self.target_entropy = target_entropy
         self.actor_l2_coef = actor_l2_coef
-        self.log_action_ent_coef: th.Tensor | None = None
-        self.action_ent_coef_optimizer: th.optim.Adam | None = None
-        self.target_action_entropy = 0.0
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval
         self.autocast = autocast

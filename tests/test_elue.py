@@ -373,6 +373,8 @@ def test_target_entropy_sets_where_the_learned_alpha_goes(tiny_elue, tmp_path):
     assert ELUE.load(tmp_path / "elue").target_action_entropy == 100.0
     with pytest.raises(ValueError, match="target_entropy must be 'auto' or a float"):
         tiny_elue(action_ent_coef="auto", target_entropy="low")
+    with pytest.raises(ValueError, match="target_entropy must be 'auto' or a float"):
+        tiny_elue(target_entropy="low")
 
 
 def test_learned_sac_entropy_replaces_the_bottleneck(tiny_elue, tmp_path):

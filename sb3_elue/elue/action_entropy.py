@@ -30,6 +30,8 @@ class ActionEntropyMixin:
         self.log_action_ent_coef = None
         self.action_ent_coef_optimizer = None
         self.target_action_entropy = 0.0
+        if isinstance(self.target_entropy, str) and self.target_entropy != "auto":
+            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}.")
         if self.action_ent_coef is not None and self.ent_coef is not None:
             raise ValueError(
                 "ent_coef (SAC's entropy instead of the bottleneck) and action_ent_coef (SAC's entropy beside it) "
@@ -53,8 +55,6 @@ class ActionEntropyMixin:
         """SAC's target entropy of pi2's actions: ``"auto"`` is -dim(action space), as in SB3's SAC."""
         if self.target_entropy == "auto":
             return -float(np.prod(self.action_space.shape))  # type: ignore[arg-type]
-        if isinstance(self.target_entropy, str):
-            raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}.")
         return float(self.target_entropy)
 
     def _action_entropy_weight(self, log_prob_a: th.Tensor) -> th.Tensor | float:

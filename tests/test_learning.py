@@ -14,7 +14,7 @@ from sb3_elue.hyperparams import zoo_entry
 TRAIN_STEPS = 7_500  # the learning check of docs/benchmarks.md runs 10k; three quarters of it keep CI in its 10 minutes
 N_TEST_TASKS = 10
 ROTATION_ID = "sb3_elue/PointRotation-v0"
-ROTATION_STEPS = 4_000
+ROTATION_STEPS = 6_000
 ROTATION_TEST_TASKS = 24
 EVAL_SEED = 2000
 

@@ -97,6 +97,9 @@ sb3_elue/PointGoal-v0: &point
 sb3_elue/PointRotation-v0:
   <<: *point
   max_context: 25
+  # our choice, measured (docs/benchmarks.md, "PointRotation's zoo entry with pi2's learned action entropy"): first
+  # episode at 10k -6.6 against -7.2 without it, 5 seeds, ahead or level in each; PointGoal's entry loses with it
+  action_ent_coef: auto
 
 # PEARL's MuJoCo task families with the paper's 150-step episodes, all train tasks of each (40 drawn velocities or
 # directions, Ant's two); no published ELUE budget: our choices.

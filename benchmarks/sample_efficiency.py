@@ -19,7 +19,10 @@ afresh), also to a larger ``--steps`` than it was launched with:
     python benchmarks/sample_efficiency.py ... --steps 200000 --resume --out runs/ml1_100k  # later: on to 200k
 
 The methods, their hyperparameters and the held-out protocol: ``meta_algorithms.py``. Every algorithm trains on the
-same tasks (``env_kwargs`` of the elue.yml entry, with ``--env-kwargs`` over them; those also reach the held-out envs).
+same tasks (``env_kwargs`` of the elue.yml entry, with ``--env-kwargs`` over them; those also reach the held-out envs),
+whatever ``--config``: ``defaults`` sets the hyperparameters, not the tasks (PointGoal and PointRotation train on
+the entry's 200 train tasks and meta-test on that draw's held-out split). ``results.json`` and ``results.md`` record
+the arguments the envs got.
 """
 
 import argparse
@@ -34,7 +37,16 @@ from typing import Any
 
 import numpy as np
 import torch as th
-from meta_algorithms import ALGOS, EPISODES_PER_TASK, EVAL_SEED, POINT_GOAL, TEST_SEED_OFFSET, meta_test_env
+from meta_algorithms import (
+    ALGOS,
+    EPISODES_PER_TASK,
+    EVAL_SEED,
+    POINT_GOAL,
+    TEST_SEED_OFFSET,
+    held_out_task_kwargs,
+    meta_test_env,
+    task_kwargs,
+)
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
@@ -251,6 +263,15 @@ def normalised_score(value: float, random: float, oracle: float) -> float:
     return (value - random) / (oracle - random) if oracle != random else float("nan")
 
 
+def task_arguments(env_id: str, env_kwargs: dict[str, Any] | None) -> dict[str, dict[str, Any]]:
+    """
+    The env arguments the runs trained and were scored with: the zoo entry's ``env_kwargs`` (whatever ``--config``,
+    e.g. PointGoal's 200 train goals) under ``--env-kwargs``. Recorded because they fix which held-out tasks a
+    family that draws its tasks scores on: two results compare only where these agree.
+    """
+    return {"train": task_kwargs(env_id, env_kwargs), "held_out": held_out_task_kwargs(env_id, env_kwargs)}
+
+
 def markdown_table(results: dict) -> str:
     """Final first- and third-episode return and success (mean +/- std over seeds), score against the Oracle, time."""
     algos, random = results["algos"], results["random"]
@@ -258,6 +279,8 @@ def markdown_table(results: dict) -> str:
     lines = [
         f"{results['env']}, {results['steps']} env steps, {len(results['seeds'])} seeds, {results['eval_tasks']} held-out "
         "tasks x 3 episodes; score = (R - R_random) / (R_oracle - R_random) on the episode's final returns.",
+        f"Train env arguments {results['task_kwargs']['train']}, held-out env arguments "
+        f"{results['task_kwargs']['held_out']} (the zoo entry's env_kwargs under --env-kwargs, whatever --config).",
         "",
         "| algo | first-episode return | third-episode return | success ep. 1 / ep. 3 | score ep. 1 / ep. 3 | train s |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
@@ -400,6 +423,7 @@ def main(argv: list[str] | None = None) -> dict:
         "seeds": seeds,
         "config": args.config,
         "env_kwargs": args.env_kwargs,
+        "task_kwargs": task_arguments(args.env, args.env_kwargs),
         "overrides": overrides,
         "eval_every": eval_every,
         "eval_tasks": args.eval_tasks,
@@ -454,6 +478,8 @@ def summarise(out: str) -> dict[str, Any]:
         "steps": min(entries[0]["curve"][-1]["steps"] for entries in algos.values()),
         "seeds": sorted({spec["seed"] for spec in specs}),
         "config": first["config"],
+        "env_kwargs": first.get("env_kwargs"),
+        "task_kwargs": task_arguments(first["env_id"], first.get("env_kwargs")),
         "overrides": {spec["run"]: spec["overrides"] for spec in specs},
         "eval_every": first["eval_every"],
         "eval_tasks": first["eval_tasks"],

@@ -222,6 +222,8 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
         assert np.array(run["curve"][-1]["returns"]).shape == (2, 3)
     assert results["algos"]["nobelupdate"]["runs"][0]["run"] == "elue"  # evaluated on the elue run
     assert results["overrides"]["sac"] == {"learning_starts": 50} and results["overrides"]["elue"] == {}
+    entry_split = {"num_train_tasks": 200}  # the zoo entry's, recorded whatever --config
+    assert results["task_kwargs"] == {"train": entry_split, "held_out": entry_split}
     partial = json.loads((tmp_path / "runs" / "elue_seed0.json").read_text())  # written after every evaluation
     assert partial["curves"]["nobelupdate"] == results["algos"]["nobelupdate"]["runs"][0]["curve"]
     table = (tmp_path / "results.md").read_text()
@@ -234,7 +236,7 @@ def test_sample_efficiency_benchmark_end_to_end(tmp_path):
     summary = json.loads((tmp_path / "results.json").read_text())
     for name in algos:
         assert summary["algos"][name]["runs"][0]["curve"] == results["algos"][name]["runs"][0]["curve"]
-    assert summary["random"] == results["random"]
+    assert summary["random"] == results["random"] and summary["task_kwargs"] == results["task_kwargs"]
 
 
 def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
@@ -251,6 +253,9 @@ def test_sample_efficiency_env_kwargs_reach_the_train_and_test_envs():
     # Without them, the zoo entry's train split (200 goals) for training, and its held-out goals for every method.
     entry_goals = unwrap_meta_env(benchmark.ALGOS["noemb"].build(ENV_ID, 0, "zoo", None).env.envs[0]).tasks
     assert len(entry_goals) == 200
+    # --config defaults sets the hyperparameters only: the tasks stay the entry's
+    defaults_goals = unwrap_meta_env(benchmark.ALGOS["noemb"].build(ENV_ID, 0, "defaults", None).env.envs[0]).tasks
+    assert np.array_equal(np.asarray(defaults_goals), np.asarray(entry_goals))
     for name in ("elue", "oracle", "rl2"):
         held_out = unwrap_meta_env(benchmark.ALGOS[name].make_eval_env(ENV_ID, 0, None).envs[0]).tasks
         assert not any(np.allclose(goal, train) for goal in held_out for train in entry_goals), name

@@ -1,15 +1,17 @@
 """belief_diagnostics (sb3_elue/elue/diagnostics.py) and its CLI benchmarks/belief_diagnostics.py."""
 
+import importlib
 import json
 import math
 
 import numpy as np
 import pytest
 import torch as th
-from scripts import load_benchmark
+from scripts import BENCHMARKS, load_benchmark
 from tiny import ENV_ID, TINY
 
 from sb3_elue import ELUE, make_meta_vec_env
+from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.elue.diagnostics import (
     BELIEF_METRICS,
     TASK_DECODING_METRICS,
@@ -298,3 +300,21 @@ def test_policy_diagnostics_score_one_whole_episode_per_task() -> None:
         assert max(episode["saturated_share"]) < 0.5
         assert episode["monte_carlo"] < 0  # PointGoal's rewards are minus distances
     assert first["return"] != second["return"]  # the second episode is on the next task
+
+
+def test_object_progress_follows_the_object_over_the_evaluations_first_episodes(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # it shares the evaluation's start states with meta_algorithms
+    benchmark = importlib.import_module("object_progress")
+    env = benchmark.meta_test_env("sb3_elue/ML1-dial-turn-v3", seed=0, env_kwargs={"max_episode_steps": 20})
+    model = ELUE("BeliefPolicy", env, seed=0, **TINY)
+    episodes = benchmark.first_episodes(model, env, n_tasks=2)
+    evaluation = evaluate_meta(model, env, 2, episodes_per_task=1, seed=benchmark.EVAL_SEED)
+    assert [episode["return"] for episode in episodes] == pytest.approx(evaluation.returns[:, 0].tolist())
+    for episode in episodes:
+        assert 0 < episode["min_distance"] <= min(episode["start_distance"], episode["end_distance"])
+        assert episode["moved"] == float(episode["min_distance"] < episode["start_distance"] - benchmark.MOVED)
+    assert benchmark.summary(episodes)["return"] == pytest.approx(evaluation.mean[0])
+
+    point_goal = make_meta_vec_env(ENV_ID, split="test", seed=0, max_episode_steps=5)
+    with pytest.raises(ValueError, match="obj_to_target"):  # PointGoal's info has no object
+        benchmark.first_episodes(ELUE("BeliefPolicy", point_goal, seed=0, **TINY), point_goal, n_tasks=1)

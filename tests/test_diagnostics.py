@@ -1,4 +1,4 @@
-"""belief_diagnostics (sb3_elue/elue/diagnostics.py) and its CLI benchmarks/belief_diagnostics.py."""
+"""belief_diagnostics (sb3_elue/elue/diagnostics.py) and its CLI; the policy benchmarks policy_diagnostics, object_progress."""
 
 import importlib
 import json

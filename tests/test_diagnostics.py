@@ -313,7 +313,10 @@ def test_object_progress_follows_the_object_over_the_evaluations_first_episodes(
     for episode in episodes:
         assert 0 < episode["min_distance"] <= min(episode["start_distance"], episode["end_distance"])
         assert episode["moved"] == float(episode["min_distance"] < episode["start_distance"] - benchmark.MOVED)
+        assert (episode["solved_share"] > 0) == bool(episode["success"]) == (episode["success_step"] is not None)
     assert benchmark.summary(episodes)["return"] == pytest.approx(evaluation.mean[0])
+    solved_at_5, unsolved = dict(episodes[0], success=1.0, success_step=5.0), dict(episodes[0], success=0.0)
+    assert benchmark.summary([solved_at_5, unsolved])["success_step"] == 5.0  # over the episodes that succeeded
 
     point_goal = make_meta_vec_env(ENV_ID, split="test", seed=0, max_episode_steps=5)
     with pytest.raises(ValueError, match="obj_to_target"):  # PointGoal's info has no object

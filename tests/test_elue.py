@@ -377,6 +377,21 @@ def test_target_entropy_sets_where_the_learned_alpha_goes(tiny_elue, tmp_path):
         tiny_elue(target_entropy="low")
 
 
+def test_ent_coef_lr_sets_how_fast_the_learned_alpha_moves(tiny_elue, tmp_path):
+    moved = {}
+    for lr in (None, 3e-2):
+        model = tiny_elue(action_ent_coef="auto_0.5", target_entropy=-100.0, ent_coef_lr=lr)
+        model.learn(150)
+        moved[lr] = 0.5 - float(model.log_action_ent_coef.detach().exp())
+    assert 0 < moved[None] < moved[3e-2], "the same updates under the same target move alpha farther at a larger lr"
+    assert model.action_ent_coef_optimizer.param_groups[0]["lr"] == 3e-2, "the schedule does not overwrite it"
+    model.save(tmp_path / "elue")
+    loaded = ELUE.load(tmp_path / "elue")
+    assert loaded.ent_coef_lr == 3e-2 and loaded.action_ent_coef_optimizer.param_groups[0]["lr"] == 3e-2
+    with pytest.raises(ValueError, match="ent_coef_lr must be a positive float or None"):
+        tiny_elue(action_ent_coef="auto", ent_coef_lr=0.0)
+
+
 def test_learned_sac_entropy_replaces_the_bottleneck(tiny_elue, tmp_path):
     model = tiny_elue(ent_coef="auto_0.5")
     assert not model.actor.net.use_bottleneck and model.betas == {"pi": 0.0, "qf": 0.0, "vf": 0.0}

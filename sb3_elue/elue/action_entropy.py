@@ -14,6 +14,7 @@ class ActionEntropyMixin:
     ent_coef: float | str | None
     action_ent_coef: float | str | None
     target_entropy: float | str
+    ent_coef_lr: float | None
     action_space: spaces.Space
     device: th.device
     lr_schedule: Schedule
@@ -30,6 +31,8 @@ class ActionEntropyMixin:
         self.log_action_ent_coef = None
         self.action_ent_coef_optimizer = None
         self.target_action_entropy = 0.0
+        if self.ent_coef_lr is not None and not self.ent_coef_lr > 0:
+            raise ValueError(f"ent_coef_lr must be a positive float or None (the learning rate), got {self.ent_coef_lr!r}.")
         if isinstance(self.target_entropy, str) and self.target_entropy != "auto":
             raise ValueError(f"target_entropy must be 'auto' or a float, got {self.target_entropy!r}.")
         if self.action_ent_coef is not None and self.ent_coef is not None:
@@ -47,7 +50,8 @@ class ActionEntropyMixin:
             initial = float(coef.split("_")[1]) if "_" in coef else 1.0
             self.target_action_entropy = self._resolved_target_entropy()
             self.log_action_ent_coef = th.log(th.full((1,), initial, device=self.device)).requires_grad_(True)
-            self.action_ent_coef_optimizer = th.optim.Adam([self.log_action_ent_coef], lr=self.lr_schedule(1))
+            lr = self.lr_schedule(1) if self.ent_coef_lr is None else self.ent_coef_lr
+            self.action_ent_coef_optimizer = th.optim.Adam([self.log_action_ent_coef], lr=lr)
         elif float(coef) < 0:
             raise ValueError(f"action_ent_coef must be >= 0, got {coef}.")
 
@@ -76,4 +80,7 @@ class ActionEntropyMixin:
         return [*state_dicts, "action_ent_coef_optimizer"], [*tensors, "log_action_ent_coef"]
 
     def _action_entropy_optimizers(self) -> list[Any]:
-        return [] if self.action_ent_coef_optimizer is None else [self.action_ent_coef_optimizer]
+        """The temperature's optimizer where it follows the learning-rate schedule (``ent_coef_lr`` None)."""
+        if self.action_ent_coef_optimizer is None or self.ent_coef_lr is not None:
+            return []
+        return [self.action_ent_coef_optimizer]

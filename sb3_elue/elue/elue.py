@@ -136,6 +136,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         for an initial value) learns it as SB3's SAC does, towards ``target_entropy``
     :param target_entropy: the entropy of pi2's actions that a learned ``action_ent_coef`` or ``ent_coef`` aims
         at: ``"auto"`` (default, SB3's SAC) is -dim(action space); a lower float lets the actions saturate more
+    :param ent_coef_lr: a constant learning rate for a learned ``action_ent_coef`` or ``ent_coef`` (None, the
+        default: the learning rate and its schedule, as SB3's SAC). Adam moves log alpha by about this much per
+        update, so it sets how fast alpha can leave its initial value
     :param actor_l2_coef: weight of an L2 penalty on pi2's Gaussian, coef * (E[mean^2] + E[log_std^2]) before tanh,
         in the actor loss (1e-3, the default and the authors' code; 0 is the paper)
     :param reward_scale: rewards are multiplied by this in the Q target
@@ -211,6 +214,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         ent_coef: float | str | None = None,
         action_ent_coef: float | str | None = None,
         target_entropy: float | str = "auto",
+        ent_coef_lr: float | None = None,
         actor_l2_coef: float = 1e-3,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
@@ -275,6 +279,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         self.ent_coef = ent_coef
         self.action_ent_coef = action_ent_coef
         self.target_entropy = target_entropy
+        self.ent_coef_lr = ent_coef_lr
         self.actor_l2_coef = actor_l2_coef
         self.use_embedding = use_embedding
         self.diagnostics_interval = diagnostics_interval

@@ -23,7 +23,7 @@ demo: venv
 	$(BIN)/python -m sb3_elue.demo
 
 test: venv
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n auto --dist loadfile tests
 
 lint: venv
 	$(BIN)/ruff check .

@@ -73,7 +73,7 @@ sb3_elue/ML10:
 # tests and the benchmarks read this entry (sb3_elue.demo.POINT_GOAL_HYPERPARAMS).
 sb3_elue/PointGoal-v0: &point
   <<: *ml1
-  n_timesteps: 10000  # our choice: tests/test_learning.py's budget
+  n_timesteps: 10000  # our choice: the learning check of docs/benchmarks.md
   learning_rate: !!float 1e-3
   learning_starts: 800
   initial_embedding_steps: 200

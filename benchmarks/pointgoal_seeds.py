@@ -17,7 +17,7 @@ from sb3_elue import ELUE, make_meta_vec_env
 from sb3_elue.common.evaluation import evaluate_meta
 from sb3_elue.demo import ENV_ID, POINT_GOAL_ENV_KWARGS, POINT_GOAL_HYPERPARAMS
 
-EVAL_SEED = 2000  # the trials' resets, as tests/test_learning.py
+EVAL_SEED = 2000  # the trials' resets, as the learning checks' (tests/learning_check.py)
 
 
 def run(seed: int, steps: int, n_test_tasks: int) -> dict:

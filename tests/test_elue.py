@@ -417,3 +417,21 @@ def test_an_actor_pinned_at_the_action_bounds_is_logged(tiny_elue):
         last.bias[: model.action_space.shape[0]] = 20.0
     model.train(1, model.batch_size)
     assert model.logger.name_to_value["train/action_saturation"] == 1.0
+
+
+def test_action_log_std_min_puts_a_floor_under_pi2s_noise(tiny_elue, tmp_path):
+    model = tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "action_log_std_min": -1.0})
+    last = [module for module in model.actor.net.head.modules() if isinstance(module, th.nn.Linear)][-1]
+    with th.no_grad():  # every pre-tanh log-std at -10: far below the floor
+        last.bias[model.action_space.shape[0] :] = -10.0
+    model.learn(100)
+    model.train(1, model.batch_size)
+    assert model.logger.name_to_value["train/action_log_std"] == pytest.approx(-1.0), "clamped at the floor"
+    model.save(tmp_path / "elue")
+    assert ELUE.load(tmp_path / "elue").actor.log_std_min == -1.0
+    default = tiny_elue()
+    default.learn(100)
+    default.train(1, default.batch_size)
+    assert default.actor.log_std_min == -20.0 and "train/action_log_std" in default.logger.name_to_value
+    with pytest.raises(ValueError, match=r"action_log_std_min must lie in \[-20.0, 2.0\)"):
+        tiny_elue(policy_kwargs={**TINY["policy_kwargs"], "action_log_std_min": 3.0})

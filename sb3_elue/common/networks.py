@@ -275,9 +275,17 @@ class ActorOutput(NamedTuple):
 class BeliefActor(nn.Module):
     """pi(a | s, b) = int pi1(w | s, b) pi2(a | w, s) dw with a tanh-Gaussian pi2."""
 
-    def __init__(self, obs_dim: int, belief_dim: int, action_dim: int, **net_kwargs: Any):
+    def __init__(
+        self, obs_dim: int, belief_dim: int, action_dim: int, log_std_min: float = LOG_STD_MIN, **net_kwargs: Any
+    ):
         super().__init__()
+        if not LOG_STD_MIN <= log_std_min < LOG_STD_MAX:
+            raise ValueError(
+                f"action_log_std_min must lie in [{LOG_STD_MIN}, {LOG_STD_MAX}) (pi2's log-std is clamped to "
+                f"[action_log_std_min, {LOG_STD_MAX}]), got {log_std_min!r}."
+            )
         self.net = BottleneckNet(obs_dim, belief_dim, 2 * action_dim, **net_kwargs)
+        self.log_std_min = log_std_min
         self.optimizer: th.optim.Optimizer
 
     def forward(self, obs: th.Tensor, belief: th.Tensor, sample_w: bool = True, deterministic: bool = False) -> ActorOutput:
@@ -288,7 +296,7 @@ class BeliefActor(nn.Module):
     def _act(self, out: th.Tensor, log_prob_w: th.Tensor | None, noise: th.Tensor | None) -> ActorOutput:
         """The tanh-Gaussian action from the head's output; ``noise`` None gives its mean (deterministic)."""
         mean, log_std = out.chunk(2, dim=-1)
-        log_std = log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        log_std = log_std.clamp(self.log_std_min, LOG_STD_MAX)
         actions, log_prob_a = squashed_gaussian(mean, log_std, noise)
         return ActorOutput(actions, log_prob_w, log_prob_a, th.cat([mean, log_std], dim=-1))
 

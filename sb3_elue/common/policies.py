@@ -15,7 +15,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_elue.common.networks import BeliefActor, BeliefCritic, BottleneckNet, check_meta_observation_space
+from sb3_elue.common.networks import (
+    LOG_STD_MIN,
+    BeliefActor,
+    BeliefCritic,
+    BottleneckNet,
+    check_meta_observation_space,
+)
 from sb3_elue.envs.meta_env import CONTRACT_KEYS, OBSERVATION_KEY, TRANSITION_KEY
 
 PolicyState = tuple[th.Tensor, ...] | None
@@ -86,7 +92,12 @@ class MetaPolicy(BasePolicy):
 
     # -------------------------------------------------------------- networks
     def build_actor_critic(
-        self, task_dim: int, arch: dict[str, list[int]], fused_critics: bool = True, **net_kwargs: Any
+        self,
+        task_dim: int,
+        arch: dict[str, list[int]],
+        fused_critics: bool = True,
+        action_log_std_min: float = LOG_STD_MIN,
+        **net_kwargs: Any,
     ) -> None:
         """
         The actor, the critic (twin Q and V) and the target V, a frozen copy of V.
@@ -94,9 +105,12 @@ class MetaPolicy(BasePolicy):
         :param task_dim: size of the task variable the networks see
         :param arch: hidden layers of each network (``network_archs``)
         :param fused_critics: the Q networks as one batched ensemble
+        :param action_log_std_min: the lower clamp of pi2's log-std
         :param net_kwargs: ``BottleneckNet``'s other arguments
         """
-        self.actor = BeliefActor(self.obs_dim, task_dim, self.action_dim, net_arch=arch["pi"], **net_kwargs)
+        self.actor = BeliefActor(
+            self.obs_dim, task_dim, self.action_dim, log_std_min=action_log_std_min, net_arch=arch["pi"], **net_kwargs
+        )
         self.critic = BeliefCritic(
             self.obs_dim, task_dim, self.action_dim, self.n_critics, fused_critics, net_arch=arch["qf"], **net_kwargs
         )

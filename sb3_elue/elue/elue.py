@@ -452,8 +452,9 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
             actor_loss = actor_loss + losses.gaussian_l2_penalty(pi.gaussian, self.actor_l2_coef)
         logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
         if pi_target.gaussian is not None:  # the deterministic policy's actions pinned at a bound: a collapse to see
-            mean_action = th.tanh(pi_target.gaussian.chunk(2, dim=-1)[0])
-            logged["action_saturation"] = (mean_action.abs() > SATURATED_ACTION).float().mean()
+            mean, log_std = pi_target.gaussian.chunk(2, dim=-1)
+            logged["action_saturation"] = (th.tanh(mean).abs() > SATURATED_ACTION).float().mean()
+            logged["action_log_std"] = log_std.mean()  # pi2's noise: without an action entropy it can collapse
         if self._action_entropy_coef is not None:
             logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())
         if q_log_w is not None and v_log_w is not None:

@@ -7,7 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_elue.common.networks import BottleneckReduction, network_archs
+from sb3_elue.common.networks import LOG_STD_MIN, BottleneckReduction, network_archs
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.elue.belief import BeliefState, EncoderAggregation, SetEncoder, update_belief_state
 from sb3_elue.elue.embedding import EmbeddingModel
@@ -51,6 +51,9 @@ class BeliefPolicy(MetaPolicy):
         ``online_belief_window`` the length of its window
     :param online_belief_window: the online belief over a sliding window of the last ``online_belief_limit``
         transitions of the trial (the authors' code) instead of fixed after the first ones (the paper)
+    :param action_log_std_min: the lower clamp of pi2's log-std (before tanh), -20 as SB3's SAC; higher keeps a
+        floor under the action noise, which without an action entropy (``action_ent_coef``) collapses within about
+        a thousand updates (docs/benchmarks.md, "A floor under pi2's action noise")
     :param n_critics: number of Q networks (min over them)
     :param fused_critics: evaluate the Q networks as one batched ensemble (False: separate networks, same values)
     :param optimizer_class: optimizer of each parameter group
@@ -70,6 +73,7 @@ class BeliefPolicy(MetaPolicy):
         "use_embedding",
         "online_belief_limit",
         "online_belief_window",
+        "action_log_std_min",
         "fused_critics",
     )
 
@@ -92,6 +96,7 @@ class BeliefPolicy(MetaPolicy):
         use_embedding: bool = True,
         online_belief_limit: int | None = 64,
         online_belief_window: bool = False,
+        action_log_std_min: float = LOG_STD_MIN,
         n_critics: int = 2,
         fused_critics: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -113,6 +118,7 @@ class BeliefPolicy(MetaPolicy):
         self.use_embedding = use_embedding
         self.online_belief_limit = online_belief_limit
         self.online_belief_window = online_belief_window
+        self.action_log_std_min = action_log_std_min
         self.fused_critics = fused_critics
 
         self.embedding: EmbeddingModel | None = None
@@ -133,6 +139,7 @@ class BeliefPolicy(MetaPolicy):
             self.belief_dim,
             arch,
             fused_critics,
+            action_log_std_min=action_log_std_min,
             bottleneck_layer=bottleneck_layer,
             bottleneck_dim=bottleneck_dim,
             bottleneck_reduction=bottleneck_reduction,

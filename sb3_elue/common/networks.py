@@ -275,9 +275,7 @@ class ActorOutput(NamedTuple):
 class BeliefActor(nn.Module):
     """pi(a | s, b) = int pi1(w | s, b) pi2(a | w, s) dw with a tanh-Gaussian pi2."""
 
-    def __init__(
-        self, obs_dim: int, belief_dim: int, action_dim: int, log_std_min: float = LOG_STD_MIN, **net_kwargs: Any
-    ):
+    def __init__(self, obs_dim: int, belief_dim: int, action_dim: int, log_std_min: float = LOG_STD_MIN, **net_kwargs: Any):
         super().__init__()
         if not LOG_STD_MIN <= log_std_min < LOG_STD_MAX:
             raise ValueError(

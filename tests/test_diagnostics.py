@@ -321,3 +321,19 @@ def test_object_progress_follows_the_object_over_the_evaluations_first_episodes(
     point_goal = make_meta_vec_env(ENV_ID, split="test", seed=0, max_episode_steps=5)
     with pytest.raises(ValueError, match="obj_to_target"):  # PointGoal's info has no object
         benchmark.first_episodes(ELUE("BeliefPolicy", point_goal, seed=0, **TINY), point_goal, n_tasks=1)
+
+
+def test_action_noise_records_pi2s_noise_on_one_bank_of_states(monkeypatch) -> None:
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # it builds the agents with meta_algorithms
+    benchmark = importlib.import_module("action_noise")
+    tiny = {"learning_starts": 100, "policy_kwargs": {"net_arch": [32, 32], "action_log_std_min": -0.5}}
+    records = benchmark.main(
+        ["--algo", "noemb", "--env", ENV_ID, "--steps", "300", "--every", "100", "--override", json.dumps(tiny)]
+    )
+    assert [record["steps"] for record in records] == [100, 200, 300]
+    assert all(record["log_std"] >= -0.5 for record in records), "the floor holds pi2's log-std"
+    assert all(0 < record["spread_w_at_mean"] and 0 < record["spread"] for record in records)
+    sac = benchmark.main(
+        ["--algo", "sac", "--env", ENV_ID, "--steps", "200", "--every", "100", "--override", '{"learning_starts": 100}']
+    )
+    assert [record["steps"] for record in sac] == [100, 200] and sac[0]["alpha"] > sac[1]["alpha"]  # SAC's alpha falls

@@ -18,6 +18,7 @@ from typing import Any
 
 import torch as th
 from meta_algorithms import ALGOS
+from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 
 BANK_SIZE = 512
@@ -46,7 +47,7 @@ class ActionNoise(BaseCallback):
             return float(th.stack(draws).std(dim=0).mean())
 
         with th.no_grad():
-            if not hasattr(self.model.policy, "empty_belief"):  # SB3's SAC
+            if isinstance(self.model, SAC):
                 actor = self.model.actor
                 _, log_std, _ = actor.get_action_dist_params(states)
                 return {

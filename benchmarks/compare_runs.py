@@ -11,7 +11,8 @@ the figure's key, or the algorithm's name), the others of the same runs as ``LAB
 the ELUE runs scored with the belief at the prior). Per row and evaluation: the mean and spread (std over seeds)
 of the ``--episode``'s return over the held-out tasks, its success rate, and each seed's return at the last
 evaluation. ``--paired A B``: A - B seed by seed, on the seeds both have, with its standard error and the seeds A
-is ahead in, which is how two agents of a few seeds are told apart.
+is ahead in, which is how two agents of a few seeds are told apart. ``--window FROM TO``: each seed's return averaged
+over its evaluations from FROM to TO steps, per row and per pair, for a curve that swings between evaluations.
 
 Only runs scored on the same held-out tasks compare: every row must share the family, the number of held-out tasks,
 the env arguments and the task ids of each evaluation, or the tool refuses. (Which tasks a family draws also depends
@@ -208,6 +209,64 @@ def paired(a: Row, b: Row, episode: int) -> list[dict[str, Any]]:
     return rows
 
 
+def _window_steps(steps: list[int], window: tuple[int, int], what: str) -> list[int]:
+    inside = [s for s in steps if window[0] <= s <= window[1]]
+    if not inside:
+        raise ValueError(f"{what} has no evaluation from {window[0]:,} to {window[1]:,} steps; its evaluations: {steps}.")
+    return inside
+
+
+def window_row(row: Row, episode: int, window: tuple[int, int]) -> dict[str, Any]:
+    """Each seed's return averaged over the row's evaluations inside ``window``; their mean and std over seeds."""
+    steps = _window_steps(row.steps(), window, row.label)
+    per_seed = {seed: float(np.mean([episode_return(row.at(seed, s), episode) for s in steps])) for seed in sorted(row.runs)}
+    values = list(per_seed.values())
+    return {
+        "label": row.label,
+        "evaluations": len(steps),
+        "mean": float(np.mean(values)),
+        "std": float(np.std(values)),
+        "per_seed": per_seed,
+    }
+
+
+def window_paired(a: Row, b: Row, episode: int, window: tuple[int, int]) -> dict[str, Any]:
+    """A - B of the seeds' window averages, over the evaluations both reached inside ``window``."""
+    seeds = sorted(set(a.runs) & set(b.runs))
+    if not seeds:
+        raise ValueError(f"{a.label} and {b.label} share no seed: nothing to pair.")
+    steps = _window_steps(sorted(set(a.steps()) & set(b.steps())), window, f"{a.label} - {b.label}")
+    diffs = [
+        float(np.mean([episode_return(a.at(seed, s), episode) - episode_return(b.at(seed, s), episode) for s in steps]))
+        for seed in seeds
+    ]
+    return {
+        "a": a.label,
+        "b": b.label,
+        "evaluations": len(steps),
+        "seeds": len(diffs),
+        "mean": float(np.mean(diffs)),
+        "se": float(np.std(diffs, ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else float("nan"),
+        "ahead": int(sum(d > 0 for d in diffs)),
+        "per_seed": dict(zip(seeds, diffs, strict=True)),
+    }
+
+
+def window_markdown(rows: list[dict[str, Any]], pairs: list[dict[str, Any]], window: tuple[int, int]) -> str:
+    lines = [f"Mean over the evaluations from {window[0]:,} to {window[1]:,} steps, per seed then over seeds:", ""]
+    lines += ["| | mean +/- std [evaluations] | per seed |", "| --- | ---: | --- |"]
+    for r in rows:
+        per_seed = " / ".join(f"s{seed} {value:.2f}" for seed, value in r["per_seed"].items())
+        lines.append(f"| {r['label']} | {r['mean']:.2f} +/- {r['std']:.2f} [{r['evaluations']}] | {per_seed} |")
+    for p in pairs:
+        per_seed = " / ".join(f"s{seed} {value:+.2f}" for seed, value in p["per_seed"].items())
+        lines.append(
+            f"| {p['a']} - {p['b']}, paired | {p['mean']:+.2f} +/- {p['se']:.2f} (s.e.), {p['ahead']} of {p['seeds']} "
+            f"[{p['evaluations']}] | {per_seed} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def markdown(tables: list[dict[str, Any]], pairs: list[tuple[str, str, list[dict[str, Any]]]], episode: int) -> str:
     steps = sorted({e["steps"] for table in tables for e in table["evaluations"]})
     head = "| | " + " | ".join(f"{s:,}" for s in steps) + " |"
@@ -252,9 +311,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--episode", type=int, default=1, help="the episode of each trial (1: the first)")
     parser.add_argument("--rows", nargs="+", help="only these rows, in this order (default: all)")
     parser.add_argument("--json", help="write the rows' runs as a grouped figure here")
+    parser.add_argument(
+        "--window", nargs=2, type=int, metavar=("FROM", "TO"), help="also each seed's mean over the evaluations FROM-TO"
+    )
     args = parser.parse_args(argv)
     if args.episode < 1:
         parser.error(f"--episode counts from 1 (the first episode of a trial), got {args.episode}.")
+    if args.window and args.window[0] > args.window[1]:
+        parser.error(f"--window FROM TO needs FROM <= TO, got {args.window[0]} {args.window[1]}.")
     episode = args.episode - 1
     rows = collect(args.sources)
     for name in [n for pair in args.paired for n in pair] + (args.rows or []):
@@ -265,10 +329,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     tables = [row_table(row, episode) for row in shown]
     pairs = [(a, b, paired(rows[a], rows[b], episode)) for a, b in args.paired]
     print(markdown(tables, pairs, episode))
+    out = {"rows": tables, "paired": [{"a": a, "b": b, "evaluations": r} for a, b, r in pairs]}
+    if args.window:
+        window = (args.window[0], args.window[1])
+        window_rows = [window_row(row, episode, window) for row in shown]
+        window_pairs = [window_paired(rows[a], rows[b], episode, window) for a, b in args.paired]
+        print(window_markdown(window_rows, window_pairs, window))
+        out["window"] = {"from": window[0], "to": window[1], "rows": window_rows, "paired": window_pairs}
     if args.json:
         Path(args.json).write_text(json.dumps(figure(rows), indent=1) + "\n")
         print(f"wrote {args.json}")
-    return {"rows": tables, "paired": [{"a": a, "b": b, "evaluations": r} for a, b, r in pairs]}
+    return out
 
 
 if __name__ == "__main__":

@@ -104,3 +104,30 @@ def test_reads_the_figures_of_the_docs():
     assert {e["seeds"] for e in dial["paired"][0]["evaluations"]} == {3}  # PEARL's seeds 0-2 only
     rotation = compare_runs.main([str(FIGURES / "point_rotation_defaults.json")])
     assert {"elue", "noemb", "sac"} <= {row["label"] for row in rotation["rows"]}
+
+
+def test_window_averages_each_seed_over_its_evaluations(tmp_path, capsys):
+    """--window FROM TO: a seed's return averaged over the evaluations inside, then over seeds and paired."""
+
+    def two_evaluations(algo: str, seed: int, first: float, second: float) -> Path:
+        run = run_json(algo, seed, [first, 0.0])
+        run["curves"][algo].append(run_json(algo, seed, [second, 0.0], steps=2000)["curves"][algo][0])
+        run["curves"][algo].append(run_json(algo, seed, [100.0, 0.0], steps=3000)["curves"][algo][0])  # outside
+        return write_run_folder(tmp_path, f"{algo}_s{seed}", run)
+
+    sources = [
+        f"a={two_evaluations('noemb', 0, 2.0, 4.0)},{two_evaluations('noemb', 1, 6.0, 10.0)}",
+        f"b={two_evaluations('sac', 0, 1.0, 1.0)},{two_evaluations('sac', 1, 9.0, 9.0)}",
+    ]
+    out = compare_runs.main([*sources, "--paired", "a", "b", "--window", "1000", "2000"])
+    rows = {row["label"]: row for row in out["window"]["rows"]}
+    assert rows["a"]["per_seed"] == {0: 3.0, 1: 8.0} and rows["a"]["evaluations"] == 2
+    assert (rows["a"]["mean"], rows["a"]["std"]) == (5.5, 2.5)
+    (pair,) = out["window"]["paired"]
+    assert pair["per_seed"] == {0: 2.0, 1: -1.0} and pair["ahead"] == 1 and pair["mean"] == 0.5
+    assert "| a - b, paired | +0.50 +/- 1.50 (s.e.), 1 of 2 [2] |" in capsys.readouterr().out
+
+    with pytest.raises(ValueError, match="no evaluation from 4,000 to 5,000 steps"):
+        compare_runs.main([*sources, "--window", "4000", "5000"])
+    with pytest.raises(SystemExit):  # argparse: FROM after TO
+        compare_runs.main([*sources, "--window", "2000", "1000"])

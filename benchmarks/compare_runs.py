@@ -186,11 +186,20 @@ def row_table(row: Row, episode: int) -> dict[str, Any]:
     return {"label": row.label, "evaluations": evaluations, "per_seed_at_last": last}
 
 
-def paired(a: Row, b: Row, episode: int) -> list[dict[str, Any]]:
-    """A - B on the seeds both have, at each evaluation both reached: mean, standard error, seeds A is ahead in."""
+def shared_seeds(a: Row, b: Row) -> list[int]:
     seeds = sorted(set(a.runs) & set(b.runs))
     if not seeds:
         raise ValueError(f"{a.label} and {b.label} share no seed: nothing to pair.")
+    return seeds
+
+
+def standard_error(diffs: list[float]) -> float:
+    return float(np.std(diffs, ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else float("nan")
+
+
+def paired(a: Row, b: Row, episode: int) -> list[dict[str, Any]]:
+    """A - B on the seeds both have, at each evaluation both reached: mean, standard error, seeds A is ahead in."""
+    seeds = shared_seeds(a, b)
     rows = []
     for step in sorted(set(a.steps()) & set(b.steps())):
         diffs = [episode_return(a.at(s, step), episode) - episode_return(b.at(s, step), episode) for s in seeds]
@@ -200,7 +209,7 @@ def paired(a: Row, b: Row, episode: int) -> list[dict[str, Any]]:
                 "steps": step,
                 "seeds": len(diffs),
                 "mean": float(np.mean(diffs)),
-                "se": float(np.std(diffs, ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else float("nan"),
+                "se": standard_error(diffs),
                 "ahead": int(sum(d > 0 for d in diffs)),
                 "success": float(np.mean(success)),
                 "per_seed": dict(zip(seeds, diffs, strict=True)),
@@ -232,9 +241,7 @@ def window_row(row: Row, episode: int, window: tuple[int, int]) -> dict[str, Any
 
 def window_paired(a: Row, b: Row, episode: int, window: tuple[int, int]) -> dict[str, Any]:
     """A - B of the seeds' window averages, over the evaluations both reached inside ``window``."""
-    seeds = sorted(set(a.runs) & set(b.runs))
-    if not seeds:
-        raise ValueError(f"{a.label} and {b.label} share no seed: nothing to pair.")
+    seeds = shared_seeds(a, b)
     steps = _window_steps(sorted(set(a.steps()) & set(b.steps())), window, f"{a.label} - {b.label}")
     diffs = [
         float(np.mean([episode_return(a.at(seed, s), episode) - episode_return(b.at(seed, s), episode) for s in steps]))
@@ -246,7 +253,7 @@ def window_paired(a: Row, b: Row, episode: int, window: tuple[int, int]) -> dict
         "evaluations": len(steps),
         "seeds": len(diffs),
         "mean": float(np.mean(diffs)),
-        "se": float(np.std(diffs, ddof=1) / math.sqrt(len(diffs))) if len(diffs) > 1 else float("nan"),
+        "se": standard_error(diffs),
         "ahead": int(sum(d > 0 for d in diffs)),
         "per_seed": dict(zip(seeds, diffs, strict=True)),
     }

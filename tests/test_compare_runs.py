@@ -109,15 +109,15 @@ def test_reads_the_figures_of_the_docs():
 def test_window_averages_each_seed_over_its_evaluations(tmp_path, capsys):
     """--window FROM TO: a seed's return averaged over the evaluations inside, then over seeds and paired."""
 
-    def two_evaluations(algo: str, seed: int, first: float, second: float) -> Path:
+    def run_at_1k_2k_3k(algo: str, seed: int, first: float, second: float) -> Path:
         run = run_json(algo, seed, [first, 0.0])
         run["curves"][algo].append(run_json(algo, seed, [second, 0.0], steps=2000)["curves"][algo][0])
         run["curves"][algo].append(run_json(algo, seed, [100.0, 0.0], steps=3000)["curves"][algo][0])  # outside
         return write_run_folder(tmp_path, f"{algo}_s{seed}", run)
 
     sources = [
-        f"a={two_evaluations('noemb', 0, 2.0, 4.0)},{two_evaluations('noemb', 1, 6.0, 10.0)}",
-        f"b={two_evaluations('sac', 0, 1.0, 1.0)},{two_evaluations('sac', 1, 9.0, 9.0)}",
+        f"a={run_at_1k_2k_3k('noemb', 0, 2.0, 4.0)},{run_at_1k_2k_3k('noemb', 1, 6.0, 10.0)}",
+        f"b={run_at_1k_2k_3k('sac', 0, 1.0, 1.0)},{run_at_1k_2k_3k('sac', 1, 9.0, 9.0)}",
     ]
     out = compare_runs.main([*sources, "--paired", "a", "b", "--window", "1000", "2000"])
     rows = {row["label"]: row for row in out["window"]["rows"]}

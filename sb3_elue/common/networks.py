@@ -4,6 +4,7 @@ optional stochastic bottleneck (paper section 3.2), and the twin Q as one batche
 """
 
 import math
+from collections.abc import Callable
 from typing import Any, Literal, NamedTuple
 
 import torch as th
@@ -23,6 +24,10 @@ HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 NARROW_OUTPUT = 16
 BottleneckReduction = Literal["sum", "mean"]
 BOTTLENECK_REDUCTIONS = ("sum", "mean")
+# What the Q target bootstraps from: SAC v1's V network (with a Polyak target V, the paper) or SAC v2's Polyak target
+# copy of the Q networks at an action of pi at s' (SB3's SAC)
+CriticLayout = Literal["v1", "v2"]
+CRITIC_LAYOUTS = ("v1", "v2")
 
 
 def check_meta_observation_space(observation_space: spaces.Space) -> spaces.Box:
@@ -299,35 +304,63 @@ class BeliefActor(nn.Module):
         return ActorOutput(actions, log_prob_w, log_prob_a, th.cat([mean, log_std], dim=-1))
 
     def sampled_and_target(
-        self, obs: th.Tensor, belief: th.Tensor, w_noise: th.Tensor | None, action_noise: th.Tensor
+        self,
+        obs: th.Tensor,
+        belief: th.Tensor,
+        w_noise: th.Tensor | None,
+        action_noise: th.Tensor,
+        target_obs: th.Tensor | None = None,
+        target_belief: th.Tensor | None = None,
     ) -> tuple[ActorOutput, ActorOutput]:
         """
-        The actor's two uses in a training step, from one pass up to the bottleneck and one readout of both rows:
-        w sampled (with gradient, actor loss) and w at its mean (no gradient, inside V_hat), each with its own
-        action noise. Without a bottleneck the target reuses the sampled action.
+        The actor's two uses in a training step, in one readout of both rows: w sampled (with gradient, at (s, b):
+        the actor loss) and w at its mean (no gradient: inside the soft value of the Q target), each with its own
+        action noise. The target rows are at (s, b) (SAC v1's V_hat, from the same pass up to the bottleneck; without
+        a bottleneck the target reuses the sampled action) or at ``(target_obs, target_belief)`` (SAC v2's, at s').
 
         :param w_noise: [2n, w] with the n rows of the sampled w, then n rows of zeros (the mean)
-        :param action_noise: [2n, action_dim] for the bottleneck's two readouts ([n, action_dim] without one)
+        :param action_noise: [2n, action_dim] for the two readouts ([n, action_dim] without a bottleneck or targets
+            elsewhere)
         """
+        n = obs.shape[0]
         if not self.net.use_bottleneck:
             out, _ = self.net(obs, belief, sample=False)
-            sampled = self._act(out, None, action_noise)
-            assert sampled.gaussian is not None
-            target = ActorOutput(sampled.actions.detach(), None, sampled.log_prob_a.detach(), sampled.gaussian.detach())
-            return sampled, target
+            sampled = self._act(out, None, action_noise[:n])
+            if target_obs is None:
+                return sampled, _detached(sampled)
+            assert target_belief is not None
+            with th.no_grad():
+                target_out, _ = self.net(target_obs, target_belief, sample=False)
+                return sampled, self._act(target_out, None, action_noise[n:])
         assert w_noise is not None
-        n = obs.shape[0]
         mu, log_std = self.net.w_distribution(obs, belief)
+        if target_obs is None:
+            target_obs, target_mu, target_log_std = obs, mu.detach(), log_std.detach()
+        else:
+            assert target_belief is not None
+            with th.no_grad():
+                target_mu, target_log_std = self.net.w_distribution(target_obs, target_belief)
         # The target rows see mu and sigma detached and feed only detached values: no gradient comes from them.
         both = self._act(
-            *self.net.readout(th.cat([mu, mu.detach()]), th.cat([log_std, log_std.detach()]), obs.repeat(2, 1), w_noise),
+            *self.net.readout(th.cat([mu, target_mu]), th.cat([log_std, target_log_std]), th.cat([obs, target_obs]), w_noise),
             action_noise,
         )
-        assert both.log_prob_w is not None
-        assert both.gaussian is not None
-        sampled = ActorOutput(both.actions[:n], both.log_prob_w[:n], both.log_prob_a[:n], both.gaussian[:n])
-        target = ActorOutput(*(x[n:].detach() for x in (both.actions, both.log_prob_w, both.log_prob_a, both.gaussian)))
-        return sampled, target
+        return _applied(both, lambda x: x[:n]), _applied(both, lambda x: x[n:].detach())
+
+
+def _detached(output: ActorOutput) -> ActorOutput:
+    return _applied(output, th.Tensor.detach)
+
+
+def _applied(output: ActorOutput, fn: Callable[[th.Tensor], th.Tensor]) -> ActorOutput:
+    """``fn`` applied to each tensor of ``output``."""
+    log_prob_w, gaussian = output.log_prob_w, output.gaussian
+    return ActorOutput(
+        fn(output.actions),
+        None if log_prob_w is None else fn(log_prob_w),
+        fn(output.log_prob_a),
+        None if gaussian is None else fn(gaussian),
+    )
 
 
 class BeliefCritic(nn.Module):
@@ -336,10 +369,18 @@ class BeliefCritic(nn.Module):
 
     :param fused: the Q networks as one ensemble (``BottleneckNet(ensemble_size=n_critics)``), evaluated in one
         batched pass; False keeps them as separate networks, the plain reference formulation (same values)
+    :param value_network: build V (SAC v1's layout); False leaves the Q networks alone (SAC v2's, ``v_net`` None)
     """
 
     def __init__(
-        self, obs_dim: int, belief_dim: int, action_dim: int, n_critics: int = 2, fused: bool = True, **net_kwargs: Any
+        self,
+        obs_dim: int,
+        belief_dim: int,
+        action_dim: int,
+        n_critics: int = 2,
+        fused: bool = True,
+        value_network: bool = True,
+        **net_kwargs: Any,
     ):
         super().__init__()
         self.n_critics = n_critics
@@ -350,7 +391,7 @@ class BeliefCritic(nn.Module):
             self.q_nets = nn.ModuleList(
                 [BottleneckNet(obs_dim + action_dim, belief_dim, 1, **net_kwargs) for _ in range(n_critics)]
             )
-        self.v_net = BottleneckNet(obs_dim, belief_dim, 1, **net_kwargs)
+        self.v_net = BottleneckNet(obs_dim, belief_dim, 1, **net_kwargs) if value_network else None
         self.optimizer: th.optim.Optimizer
 
     def q_values(

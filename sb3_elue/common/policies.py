@@ -16,10 +16,12 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_elue.common.networks import (
+    CRITIC_LAYOUTS,
     LOG_STD_MIN,
     BeliefActor,
     BeliefCritic,
     BottleneckNet,
+    CriticLayout,
     check_meta_observation_space,
 )
 from sb3_elue.envs.meta_env import CONTRACT_KEYS, OBSERVATION_KEY, TRANSITION_KEY
@@ -44,7 +46,8 @@ class MetaPolicy(BasePolicy):
 
     actor: BeliefActor
     critic: BeliefCritic
-    vf_target: BottleneckNet
+    vf_target: BottleneckNet | None  # SAC v1's layout
+    critic_target: BeliefCritic | None  # SAC v2's
     _all_modules: list[nn.Module] | None = None
     _polyak_pairs: tuple[list[th.Tensor], list[th.Tensor]] | None = None
 
@@ -97,32 +100,58 @@ class MetaPolicy(BasePolicy):
         arch: dict[str, list[int]],
         fused_critics: bool = True,
         action_log_std_min: float = LOG_STD_MIN,
+        critic_layout: CriticLayout = "v1",
         **net_kwargs: Any,
     ) -> None:
         """
-        The actor, the critic (twin Q and V) and the target V, a frozen copy of V.
+        The actor, the critic and its Polyak target: twin Q, V and a target V (``"v1"``), or twin Q and a target copy
+        of them (``"v2"``).
 
         :param task_dim: size of the task variable the networks see
         :param arch: hidden layers of each network (``network_archs``)
         :param fused_critics: the Q networks as one batched ensemble
         :param action_log_std_min: the lower clamp of pi2's log-std
+        :param critic_layout: ``"v1"`` or ``"v2"`` (``CRITIC_LAYOUTS``)
         :param net_kwargs: ``BottleneckNet``'s other arguments
         """
+        if critic_layout not in CRITIC_LAYOUTS:
+            raise ValueError(
+                f"critic_layout must be one of {CRITIC_LAYOUTS} (SAC v1's V network and target V, or SAC v2's target "
+                f"Q networks), got {critic_layout!r}."
+            )
         self.actor = BeliefActor(
             self.obs_dim, task_dim, self.action_dim, log_std_min=action_log_std_min, net_arch=arch["pi"], **net_kwargs
         )
+        value_network = critic_layout == "v1"
         self.critic = BeliefCritic(
-            self.obs_dim, task_dim, self.action_dim, self.n_critics, fused_critics, net_arch=arch["qf"], **net_kwargs
+            self.obs_dim,
+            task_dim,
+            self.action_dim,
+            self.n_critics,
+            fused_critics,
+            value_network=value_network,
+            net_arch=arch["qf"],
+            **net_kwargs,
         )
+        self.vf_target = self.critic_target = None
+        if not value_network:
+            self.critic_target = copy.deepcopy(self.critic)
+            self.critic_target.requires_grad_(False)
+            return
         if arch["vf"] != arch["qf"]:
             self.critic.v_net = BottleneckNet(self.obs_dim, task_dim, 1, net_arch=arch["vf"], **net_kwargs)
         self.vf_target = copy.deepcopy(self.critic.v_net)
+        assert self.vf_target is not None
         self.vf_target.requires_grad_(False)
 
     def polyak_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
-        """(sources, targets) of the Polyak average: V's parameters into the target V's."""
+        """(sources, targets) of the Polyak average: V's parameters into the target V's, or Q's into the target Q's."""
         if self._polyak_pairs is None:
-            self._polyak_pairs = (list(self.critic.v_net.parameters()), list(self.vf_target.parameters()))
+            source, target = (
+                (self.critic.v_net, self.vf_target) if self.critic_target is None else (self.critic, self.critic_target)
+            )
+            assert source is not None and target is not None
+            self._polyak_pairs = (list(source.parameters()), list(target.parameters()))
         return self._polyak_pairs
 
     def make_optimizers(self, modules: Iterable[nn.Module], lr_schedule: Schedule) -> None:

@@ -41,9 +41,9 @@ class AdaptedBeliefPolicy(BeliefPolicy):
     """
     A BeliefPolicy adapted to one meta-test task: each of pi, Q and V has its own copy of the belief fixed after the
     initial sampling (``adapted_belief["pi" | "qf" | "vf"]``, trainable parameters in ``"belgrad"``), and the target
-    V a Polyak average of V's copy. ``predict`` uses pi's copy instead of updating a belief from the observations;
-    the returned state is None. phi (encoder and decoders) is frozen; its meta-training optimizer is kept, never
-    stepped, so that the saved zip has the layout of any ELUE model.
+    network a Polyak average of V's copy (of Q's in ``critic_layout="v2"``, without V). ``predict`` uses pi's copy
+    instead of updating a belief from the observations; the returned state is None. phi (encoder and decoders) is
+    frozen; its meta-training optimizer is kept, never stepped, so that the saved zip has the layout of any ELUE model.
 
     :param observation_space: a MetaTaskEnv Dict observation space
     :param action_space: Box action space
@@ -79,7 +79,7 @@ class AdaptedBeliefPolicy(BeliefPolicy):
             # Rebuilt here (not after construction) so that ELUE.load finds the same parameter groups.
             lr = lr_schedule(1)
             actor_params = [*self.actor.parameters(), self.adapted_belief["pi"]]
-            critic_params = [*self.critic.parameters(), self.adapted_belief["qf"], self.adapted_belief["vf"]]
+            critic_params = [*self.critic.parameters(), *(self.adapted_belief[key] for key in self._critic_belief_keys())]
             self.actor.optimizer = self.optimizer_class(actor_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
             self.critic.optimizer = self.optimizer_class(critic_params, lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
 
@@ -96,10 +96,15 @@ class AdaptedBeliefPolicy(BeliefPolicy):
             self.adapted_belief_target.copy_(belief)
             self.initial_belief.copy_(belief)
 
+    def _critic_belief_keys(self) -> tuple[str, ...]:
+        """The belief copies the critic's loss trains: Q's and V's, or Q's alone without a V network."""
+        return ("qf",) if self.critic.v_net is None else ("qf", "vf")
+
     def polyak_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
-        """V's parameters and its belief copy into the target V's."""
+        """The target network's parameters and belief follow V's (or, without a V network, Q's)."""
         sources, targets = super().polyak_pairs()
-        return [*sources, self.adapted_belief["vf"]], [*targets, self.adapted_belief_target]
+        followed = self._critic_belief_keys()[-1]
+        return [*sources, self.adapted_belief[followed]], [*targets, self.adapted_belief_target]
 
     def belief_change(self) -> float:
         """Largest distance of a network's belief from the one fixed after the initial sampling (0 unless belgrad)."""

@@ -15,7 +15,7 @@ from sb3_elue.common.adaptation import AdaptationMode
 from sb3_elue.common.buffers import MultiTaskReplayBuffer
 from sb3_elue.common.evaluation import Observation
 from sb3_elue.common.meta_algorithm import MetaOffPolicyAlgorithm, check_initial_actions
-from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic
+from sb3_elue.common.networks import NETWORK_KEYS, ActorOutput, BeliefActor, BeliefCritic, CriticLayout
 from sb3_elue.common.precision import check_autocast
 from sb3_elue.common.task_batch import TaskBatch
 from sb3_elue.common.train_logs import TrainLogs
@@ -48,9 +48,9 @@ class UpdateNoise(NamedTuple):
     """The standard normal noise of one update of n transitions (:meth:`ELUE._update_noise`)."""
 
     actor_w: th.Tensor | None  # [2n, w]: pi's sampled w, then zeros (its mean, for V_hat); None without bottleneck
-    actor_a: th.Tensor  # [2n, action] pi2's noise in both readouts ([n, action] without bottleneck)
+    actor_a: th.Tensor  # [2n, action] pi2's noise in both readouts ([n, action] without bottleneck in "v1")
     q_w: th.Tensor | None  # [n_critics, n, w] each Q's w
-    v_w: th.Tensor | None  # [n, w] V's w
+    v_w: th.Tensor | None  # [n, w] V's w (None in critic_layout "v2")
 
 
 def _regularised_log_prob(output: ActorOutput, use_bottleneck: bool) -> th.Tensor:
@@ -81,7 +81,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
     :param initial_actions: what acts during the initial sampling: ``"uniform"`` (SB3's random actions, the default)
         or ``"prior_policy"`` (the untrained policy, its belief held at the prior: the authors' code)
     :param batch_size: RL transitions per gradient step, over all tasks of the meta-batch
-    :param tau: Polyak coefficient of the target V network
+    :param tau: Polyak coefficient of the target network (V's, or with ``critic_layout="v2"`` the Q networks')
     :param gamma: discount factor
     :param train_freq: update the model every ``train_freq`` steps (or ``(n, "episode")``)
     :param gradient_steps: gradient steps after each rollout (-1: as many as environment steps)
@@ -143,6 +143,10 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         in the actor loss (1e-3, the default and the authors' code; 0 is the paper)
     :param reward_scale: rewards are multiplied by this in the Q target
     :param use_embedding: False is the NoEmb ablation (no encoder, networks see the state alone)
+    :param critic_layout: what the Q target bootstraps from: ``"v1"`` (the default, the paper: SAC v1's V network,
+        trained towards E[Q(s, b, a) - beta log pi(w | s, b)], and its Polyak target V(s', b')) or ``"v2"`` (SAC v2's,
+        as SB3's SAC: no V network, Polyak targets of the Q networks at an action of pi at (s', b'), w at its mean,
+        minus the same regularizer). The adapted belief copies follow: in ``"v2"`` the target's belief tracks Q's
     :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
         norm (None: no clipping)
     :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``
@@ -218,6 +222,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         actor_l2_coef: float = 1e-3,
         reward_scale: float = 5.0,
         use_embedding: bool = True,
+        critic_layout: CriticLayout = "v1",
         max_grad_norm: float | None = None,
         diagnostics_interval: int | None = 1000,
         autocast: str | None = None,
@@ -282,6 +287,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         self.ent_coef_lr = ent_coef_lr
         self.actor_l2_coef = actor_l2_coef
         self.use_embedding = use_embedding
+        self.critic_layout = critic_layout
         self.diagnostics_interval = diagnostics_interval
         self.autocast = autocast
         self.compile_update = compile_update
@@ -311,6 +317,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         self.policy_kwargs = dict(self.policy_kwargs)  # the caller's dict stays as it was passed
         self.policy_kwargs.setdefault("online_belief_limit", self.max_context)
         self.policy_kwargs["use_embedding"] = self.use_embedding
+        self.policy_kwargs["critic_layout"] = self.critic_layout
         self.policy_kwargs["use_bottleneck"] = self.ent_coef is None
         self._check_history_beliefs()
         super()._setup_model()
@@ -404,17 +411,21 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         stand for the mean of pi's w in its target readout.
         """
         action_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        v1 = self.critic_layout == "v1"
         if self.ent_coef is not None:
-            return UpdateNoise(None, th.randn(n, action_dim, device=self.device), None, None)
-        shapes = [(2 * n, action_dim), (self.critic.n_critics, n, self.critic.q_width), (n, self.critic.v_net.width)]
+            return UpdateNoise(None, th.randn(n if v1 else 2 * n, action_dim, device=self.device), None, None)
+        shapes = [(2 * n, action_dim), (self.critic.n_critics, n, self.critic.q_width)]
+        if v1:
+            assert self.critic.v_net is not None
+            shapes.append((n, self.critic.v_net.width))
         sizes = [math.prod(shape) for shape in shapes] + [n * self.actor.net.width]
         # pi's w comes last and the zeros right after it, so that (sampled w; mean) is one [2n, w] view
         flat = th.empty(sum(sizes) + sizes[-1], device=self.device)
         flat[: sum(sizes)].normal_()
         flat[sum(sizes) :].zero_()
-        actor_a, q_w, v_w, _ = flat[: sum(sizes)].split(sizes)
+        actor_a, q_w, *v_w = (x.view(shape) for x, shape in zip(flat[: sum(sizes)].split(sizes), shapes, strict=False))
         actor_w = flat[sum(sizes) - sizes[-1] :].view(2 * n, -1)
-        return UpdateNoise(actor_w, actor_a.view(shapes[0]), q_w.view(shapes[1]), v_w.view(shapes[2]))
+        return UpdateNoise(actor_w, actor_a, q_w, v_w[0] if v1 else None)
 
     def _update_losses(
         self, batch: TaskBatch, beliefs: NetworkBeliefs, noise: UpdateNoise
@@ -423,23 +434,37 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         obs, actions, next_obs, rewards, dones = batch
         beta = self.betas
         use_bottleneck = self.ent_coef is None
+        v1 = self.critic_layout == "v1"
 
-        # One actor pass serves both V_hat (w at its mean) and the actor loss (w sampled).
-        pi, pi_target = self.actor.sampled_and_target(obs, beliefs.pi, noise.actor_w, noise.actor_a)
+        # One actor readout serves both the soft value (w at its mean) and the actor loss (w sampled).
+        target_at = {} if v1 else {"target_obs": next_obs, "target_belief": beliefs.next_vf}
+        pi, pi_target = self.actor.sampled_and_target(obs, beliefs.pi, noise.actor_w, noise.actor_a, **target_at)
         alpha = self._action_entropy_weight(pi.log_prob_a)
         with th.no_grad():
             # Targets use the means of the bottleneck variables (paper section 3.2)
-            next_v, _ = self.policy.vf_target(next_obs, beliefs.next_vf, sample=False)
-            target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)
-            min_q_target = self.critic.min_q(obs, beliefs.qf, pi_target.actions)
-            target_v = losses.v_target(min_q_target, _regularised_log_prob(pi_target, use_bottleneck), beta["pi"])
+            if v1:
+                min_q_target = self.critic.min_q(obs, beliefs.qf, pi_target.actions)
+            else:
+                assert self.policy.critic_target is not None
+                min_q_target = self.policy.critic_target.min_q(next_obs, beliefs.next_vf, pi_target.actions)
+            soft_value = losses.v_target(min_q_target, _regularised_log_prob(pi_target, use_bottleneck), beta["pi"])
             if self._action_entropy_coef is not None:
-                target_v = target_v - alpha * pi_target.log_prob_a
+                soft_value = soft_value - alpha * pi_target.log_prob_a
+            if v1:  # V_hat at s trains V; the target V at s' bootstraps Q
+                assert self.policy.vf_target is not None
+                next_v, _ = self.policy.vf_target(next_obs, beliefs.next_vf, sample=False)
+            else:  # the target Q's soft value at s' bootstraps Q
+                next_v = soft_value
+            target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)
 
         q_values, q_log_w = self.critic.q_values(obs, beliefs.qf, actions, sample=True, noise=noise.q_w)
-        v_value, v_log_w = self.critic.v_net(obs, beliefs.vf, sample=True, noise=noise.v_w)
         q_loss = losses.q_critic_loss(q_values, target_q, q_log_w, beta["qf"])
-        v_loss = losses.v_critic_loss(v_value, target_v, v_log_w, beta["vf"])
+        critic_loss, v_log_w, logged = q_loss, None, {"q_loss": q_loss}
+        if v1:
+            assert self.critic.v_net is not None
+            v_value, v_log_w = self.critic.v_net(obs, beliefs.vf, sample=True, noise=noise.v_w)
+            logged["v_loss"] = losses.v_critic_loss(v_value, soft_value, v_log_w, beta["vf"])
+            critic_loss = critic_loss + logged["v_loss"]
 
         log_prob = _regularised_log_prob(pi, use_bottleneck)
         # The actor loss needs dQ/da only: Q's weights frozen and its belief detached, so backward skips them.
@@ -450,17 +475,18 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
         if self.actor_l2_coef:
             assert pi.gaussian is not None
             actor_loss = actor_loss + losses.gaussian_l2_penalty(pi.gaussian, self.actor_l2_coef)
-        logged = {"actor_loss": actor_loss, "q_loss": q_loss, "v_loss": v_loss, "log_prob_pi": log_prob.mean()}
+        logged.update(actor_loss=actor_loss, log_prob_pi=log_prob.mean())
         if pi_target.gaussian is not None:  # the deterministic policy's actions pinned at a bound: a collapse to see
             mean, log_std = pi_target.gaussian.chunk(2, dim=-1)
             logged["action_saturation"] = (th.tanh(mean).abs() > SATURATED_ACTION).float().mean()
             logged["action_log_std"] = log_std.mean()  # pi2's noise: without an action entropy it can collapse
         if self._action_entropy_coef is not None:
             logged["action_ent_coef"] = th.as_tensor(alpha, device=self.device).reshape(())
-        if q_log_w is not None and v_log_w is not None:
+        if q_log_w is not None:
             logged["bottleneck_q"] = q_log_w.mean()
+        if v_log_w is not None:
             logged["bottleneck_v"] = v_log_w.mean()
-        return q_loss + v_loss + actor_loss, logged
+        return critic_loss + actor_loss, logged
 
     def train(self, gradient_steps: int, batch_size: int = 256) -> None:
         """Algorithm 1's training steps: embedding steps (first ``initial_embedding_steps`` of them) and RL steps."""

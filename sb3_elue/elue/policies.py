@@ -7,7 +7,7 @@ from gymnasium import spaces
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_elue.common.networks import LOG_STD_MIN, BottleneckReduction, network_archs
+from sb3_elue.common.networks import LOG_STD_MIN, BottleneckReduction, CriticLayout, network_archs
 from sb3_elue.common.policies import MetaPolicy
 from sb3_elue.elue.belief import BeliefState, EncoderAggregation, SetEncoder, update_belief_state
 from sb3_elue.elue.embedding import EmbeddingModel
@@ -20,7 +20,7 @@ class NetworkBeliefs(NamedTuple):
     pi: th.Tensor
     qf: th.Tensor
     vf: th.Tensor
-    next_vf: th.Tensor  # the target V's, at s'
+    next_vf: th.Tensor  # at s': the target V's (critic_layout "v1"), or pi's and the target Q's ("v2")
 
 
 class BeliefPolicy(MetaPolicy):
@@ -54,6 +54,8 @@ class BeliefPolicy(MetaPolicy):
     :param action_log_std_min: the lower clamp of pi2's log-std (before tanh), -20 as SB3's SAC; higher keeps a
         floor under the action noise, which without an action entropy (``action_ent_coef``) collapses within about
         a thousand updates (docs/benchmarks.md, "A floor under pi2's action noise")
+    :param critic_layout: ``"v1"``, twin Q, V and a target V (SAC v1, the paper), or ``"v2"``, twin Q and their
+        target copies (SAC v2); set by ELUE's ``critic_layout``
     :param n_critics: number of Q networks (min over them)
     :param fused_critics: evaluate the Q networks as one batched ensemble (False: separate networks, same values)
     :param optimizer_class: optimizer of each parameter group
@@ -74,6 +76,7 @@ class BeliefPolicy(MetaPolicy):
         "online_belief_limit",
         "online_belief_window",
         "action_log_std_min",
+        "critic_layout",
         "fused_critics",
     )
 
@@ -97,6 +100,7 @@ class BeliefPolicy(MetaPolicy):
         online_belief_limit: int | None = 64,
         online_belief_window: bool = False,
         action_log_std_min: float = LOG_STD_MIN,
+        critic_layout: CriticLayout = "v1",
         n_critics: int = 2,
         fused_critics: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
@@ -119,6 +123,7 @@ class BeliefPolicy(MetaPolicy):
         self.online_belief_limit = online_belief_limit
         self.online_belief_window = online_belief_window
         self.action_log_std_min = action_log_std_min
+        self.critic_layout = critic_layout
         self.fused_critics = fused_critics
 
         self.embedding: EmbeddingModel | None = None
@@ -140,6 +145,7 @@ class BeliefPolicy(MetaPolicy):
             arch,
             fused_critics,
             action_log_std_min=action_log_std_min,
+            critic_layout=critic_layout,
             bottleneck_layer=bottleneck_layer,
             bottleneck_dim=bottleneck_dim,
             bottleneck_reduction=bottleneck_reduction,

@@ -185,6 +185,7 @@ class PEARL(MetaOffPolicyAlgorithm):
         obs, actions, next_obs, rewards, dones = batch
         z_detached = z.detach()  # pi and V see z detached (PEARL: the encoder gets gradients from Q only)
         pi = self.actor(obs, z_detached)
+        assert self.policy.vf_target is not None and self.critic.v_net is not None  # PEARL is SAC v1: a V network
         with th.no_grad():
             next_v, _ = self.policy.vf_target(next_obs, z_detached, sample=False)
             target_q = losses.q_target(self.reward_scale * rewards, dones, next_v, self.gamma)

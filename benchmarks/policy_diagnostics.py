@@ -5,10 +5,11 @@
 
 One deterministic episode on each of the first ``--tasks`` train tasks in order (the env seeded once, the online
 belief built in the episode as at meta-test). Per episode: its return and success; the critic's min_j Q_j(s, b, a)
-and V(s, b), over the reward scale, against the discounted return that followed (Monte-Carlo), averaged over the
-first ``--horizon`` steps (the later steps' returns are cut by the episode's end); and, at the visited states and
-beliefs, the spread of the actions the collection policy samples there (``--samples`` draws of w and of pi2's noise:
-its exploration), per action dimension, with the share of the deterministic actions at a bound (beyond +/-0.99).
+and V(s, b) (none without a V network, ``critic_layout="v2"``), over the reward scale, against the discounted return
+that followed (Monte-Carlo), averaged over the first ``--horizon`` steps (the later steps' returns are cut by the
+episode's end); and, at the visited states and beliefs, the spread of the actions the collection policy samples there
+(``--samples`` draws of w and of pi2's noise: its exploration), per action dimension, with the share of the
+deterministic actions at a bound (beyond +/-0.99).
 
 A critic near the Monte-Carlo return on a policy that does not solve the task says the policy is in a local optimum
 its critic knows well; a critic far above it, that Q overestimates. A dimension whose sampled spread is near 0 and
@@ -52,7 +53,8 @@ def episode_diagnostics(model: ELUE, env: Any, samples: int, horizon: int) -> di
     s, b, a = th.stack(states), th.stack(beliefs), th.stack(actions)
     with th.no_grad():
         q = policy.critic.min_q(s, b, a).squeeze(-1).cpu().numpy() / model.reward_scale
-        v = policy.critic.v_net(s, b, sample=False)[0].squeeze(-1).cpu().numpy() / model.reward_scale
+        v_net = policy.critic.v_net  # None in critic_layout "v2"
+        v = None if v_net is None else v_net(s, b, sample=False)[0].squeeze(-1).cpu().numpy() / model.reward_scale
         sampled = policy.actor(s.repeat(samples, 1), b.repeat(samples, 1)).actions.view(samples, len(s), -1)
     returns = np.zeros(len(rewards))
     following = 0.0
@@ -65,7 +67,7 @@ def episode_diagnostics(model: ELUE, env: Any, samples: int, horizon: int) -> di
         "success": success,
         "length": len(rewards),
         "q_over_scale": float(q[:h].mean()),
-        "v_over_scale": float(v[:h].mean()),
+        "v_over_scale": None if v is None else float(v[:h].mean()),
         "monte_carlo": float(returns[:h].mean()),
         "sampled_action_std": [round(float(x), 4) for x in sampled.std(dim=0).mean(dim=0)],
         "saturated_share": [round(float(x), 3) for x in (a.abs() > SATURATED).float().mean(dim=0)],
@@ -89,9 +91,10 @@ def main() -> None:
     env.seed(0)
     episodes = [episode_diagnostics(model, env, args.samples, args.horizon) for _ in range(args.tasks)]
     for k, ep in enumerate(episodes):
+        v_over_scale = "none" if ep["v_over_scale"] is None else format(ep["v_over_scale"], ".1f")
         print(
             f"task {k}: return {ep['return']:.1f}, success {ep['success']:.0f}; Q/scale {ep['q_over_scale']:.1f}, "
-            f"V/scale {ep['v_over_scale']:.1f}, Monte-Carlo {ep['monte_carlo']:.1f}; sampled action std per dim "
+            f"V/scale {v_over_scale}, Monte-Carlo {ep['monte_carlo']:.1f}; sampled action std per dim "
             f"{ep['sampled_action_std']}, share at a bound {ep['saturated_share']}"
         )
     if args.json is not None:

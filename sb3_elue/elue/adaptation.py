@@ -103,7 +103,7 @@ class AdaptedBeliefPolicy(BeliefPolicy):
     def polyak_pairs(self) -> tuple[list[th.Tensor], list[th.Tensor]]:
         """The target network's parameters and belief follow V's (or, without a V network, Q's)."""
         sources, targets = super().polyak_pairs()
-        followed = self._critic_belief_keys()[-1]
+        followed = "qf" if self.critic.v_net is None else "vf"
         return [*sources, self.adapted_belief[followed]], [*targets, self.adapted_belief_target]
 
     def belief_change(self) -> float:

@@ -146,7 +146,7 @@ class ELUE(MetaOffPolicyAlgorithm, TrainingBeliefsMixin, ActionEntropyMixin):
     :param critic_layout: what the Q target bootstraps from: ``"v1"`` (the default, the paper: SAC v1's V network,
         trained towards E[Q(s, b, a) - beta log pi(w | s, b)], and its Polyak target V(s', b')) or ``"v2"`` (SAC v2's,
         as SB3's SAC: no V network, Polyak targets of the Q networks at an action of pi at (s', b'), w at its mean,
-        minus the same regularizer). The adapted belief copies follow: in ``"v2"`` the target's belief tracks Q's
+        minus the same regularizer). The adapted belief copies follow: in ``"v2"`` the target's belief tracks Q's.
     :param max_grad_norm: clip the gradient of each optimizer's parameters (embedding, actor, critics) to this global
         norm (None: no clipping)
     :param diagnostics_interval: log the belief diagnostics (``sb3_elue.elue.diagnostics``) under ``train/belief_*``

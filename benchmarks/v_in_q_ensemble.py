@@ -1,6 +1,6 @@
 """What folding V into the twin-Q ensemble would buy: the critic's forward and backward in the two layouts.
 
-    python benchmarks/critic_layout.py --threads 1 --clock cpu
+    python benchmarks/v_in_q_ensemble.py --threads 1 --clock cpu
 
 ELUE's critic evaluates twin Q as one batched ensemble (``BottleneckNet(ensemble_size=2)``) and V as a network of its
 own. Where Q and V have the same widths, V could be a third member of the ensemble, its action inputs held at zero

@@ -112,3 +112,23 @@ sb3_elue/AntFwdBack-v0:
 sb3_elue/HumanoidDir-v0:
   <<: *ml1
   n_timesteps: !!float 5e6  # our choice
+
+# PEARL's dynamics-only families (the same reward for every task, the body's parameters scaled per task). Our
+# choice, measured on HopperRandParams (docs/benchmarks.md, "Which part of the RL core costs Hopper"): SAC's RL
+# settings in place of ML1's, one update per step from step 100, SAC's entropy in place of the bottleneck, reward
+# scale 1, no L2, two hidden layers: first episode at 10k 222 +/- 8 against 155 +/- 36 at the constructor defaults
+# (3 seeds, every seed ahead); ML1's 10,000 random steps would still be acting at random there. The belief is worth
+# little on Hopper by 10k (+9 over its prior).
+sb3_elue/HopperRandParams-v0: &rand-params
+  <<: *ml1
+  n_timesteps: !!float 1e6  # our choice: no published ELUE budget (the measurements above run to 10k and 30k)
+  learning_starts: 100
+  train_freq: 1
+  ent_coef: auto
+  reward_scale: 1.0
+  actor_l2_coef: 0.0
+  policy_kwargs: "dict(net_arch=[256, 256], latent_dim=5, representation_dim=32,
+    encoder_arch=dict(f=[300], g=[300]), decoder_arch=[300, 300], bottleneck_layer=2)"
+# Hopper's entry, not measured on Walker2d
+sb3_elue/Walker2dRandParams-v0:
+  <<: *rand-params

@@ -121,7 +121,7 @@ sb3_elue/HumanoidDir-v0:
 # little on Hopper by 10k (+9 over its prior).
 sb3_elue/HopperRandParams-v0: &rand-params
   <<: *ml1
-  n_timesteps: !!float 1e6  # our choice: no published ELUE budget (the measurements above run to 10k and 30k)
+  n_timesteps: !!float 1e6  # our choice: no published ELUE budget (ELUE measured to 10k)
   learning_starts: 100
   train_freq: 1
   ent_coef: auto
@@ -129,6 +129,6 @@ sb3_elue/HopperRandParams-v0: &rand-params
   actor_l2_coef: 0.0
   policy_kwargs: "dict(net_arch=[256, 256], latent_dim=5, representation_dim=32,
     encoder_arch=dict(f=[300], g=[300]), decoder_arch=[300, 300], bottleneck_layer=2)"
-# Hopper's entry, not measured on Walker2d
+# Hopper's entry; on Walker2d at 10k no agent is told from standing still (docs/benchmarks.md, "Walker2dRandParams at 10k")
 sb3_elue/Walker2dRandParams-v0:
   <<: *rand-params
